@@ -1,8 +1,10 @@
 """gpd-jax: General Particle Dynamics — differentiable nonlocal solid mechanics on JAX."""
 
-from . import bonds, geometry, kernels, neighbours, operators
+from . import bonds, equations, geometry, kernels, materials, neighbours, operators, scene, scenes, solvers
 from .bonds import Bonds
+from .equations import State, internal_force, rhs
 from .geometry import Particles, grid, plate_with_hole
+from .materials import BondBased, Correspondence, StateBased
 from .neighbours import NeighbourList
 from .operators import (
     deformation_gradient,
@@ -16,5 +18,7 @@ from .operators import (
     sph_correction,
     sph_deformation_gradient,
 )
+from .scene import BodyForce, Dirichlet, Scene, Traction
+from .solvers import Solution, solve, stable_time_step
 
 __version__ = "0.1.0"

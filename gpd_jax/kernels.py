@@ -48,7 +48,13 @@ class Kernel(eqx.Module):
 
     def normalisation(self, dim: int) -> float:
         """C_d with ∫_{|ξ|<δ} C_d φ(|ξ|/δ)/δ^d dV = 1."""
-        return _normalisation(self, dim)
+        if dim not in _SPHERE:
+            raise ValueError(f"dim must be 1, 2 or 3; got {dim!r}")
+        return 1.0 / (_SPHERE[dim] * self.moment(dim - 1))
+
+    def moment(self, p: int) -> float:
+        """∫_0^1 φ(q) q^p dq (adaptive quadrature on the host, cached)."""
+        return _moment(self, p)
 
     def _scale(self, horizon, dim):
         return 1.0 if dim is None else self.normalisation(dim) / horizon**dim
@@ -68,15 +74,12 @@ class Kernel(eqx.Module):
 
 
 @functools.lru_cache(maxsize=None)
-def _normalisation(kernel: Kernel, dim: int) -> float:
-    if dim not in _SPHERE:
-        raise ValueError(f"dim must be 1, 2 or 3; got {dim!r}")
+def _moment(kernel: Kernel, p: int) -> float:
     edges = (0.0, *kernel.breaks, 1.0)
-    moment = sum(
-        integrate.quad(lambda q: float(kernel.profile(np.float64(q))) * q ** (dim - 1), a, b, epsabs=0, epsrel=1e-13)[0]
+    return sum(
+        integrate.quad(lambda q: float(kernel.profile(np.float64(q))) * q**p, a, b, epsabs=0, epsrel=1e-13)[0]
         for a, b in zip(edges[:-1], edges[1:])
     )
-    return 1.0 / (_SPHERE[dim] * moment)
 
 
 class Constant(Kernel):

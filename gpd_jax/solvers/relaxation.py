@@ -1,0 +1,61 @@
+"""Adaptive dynamic relaxation (Kilic & Madenci 2010), the static method of the seed paper."""
+
+from __future__ import annotations
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+
+from ..equations import internal_force
+from ..scene import Scene
+from ._common import Solution, lifted, load_norm, stiffness_diagonal
+
+
+@eqx.filter_jit
+def solve_relaxation(scene: Scene, *, rtol: float = 1e-8, max_steps: int = 200_000, chunk: int = 200) -> Solution:
+    """Adaptive dynamic relaxation with Δt = 1 and the fictitious diagonal density
+    Λ_ii = ¼ Δt² Σ_j |K_ij| (Gershgorin bound from the bond stiffness, twice the diagonal):
+
+        c^n = 2 sqrt((u^n·K^n u^n)/(u^n·u^n)),  K^n_ii = −(F_i^n − F_i^{n−1}) / (Λ_ii Δt v_i^{n−½}),
+        v^{n+½} = ((2 − c^n Δt) v^{n−½} + 2 Δt F^n / Λ) / (2 + c^n Δt),  u^{n+1} = u^n + Δt v^{n+½},
+
+    with F = V (f_int + b) on free components. Runs ``chunk`` steps per ``lax.scan`` inside a
+    ``lax.while_loop`` until ||F|| / ||F(u_D)|| < ``rtol`` or ``max_steps``.
+    """
+    data = scene.material.bond_data(scene)
+    free = ~scene.fixed
+    vol = scene.particles.volume[:, None]
+    lam = jnp.where(free, 0.25 * 2.0 * stiffness_diagonal(scene, data), 1.0)
+    scale = jnp.maximum(load_norm(scene, data), jnp.finfo(lam.dtype).tiny)
+
+    def force(u):
+        return jnp.where(free, vol * (internal_force(scene.constrain(u), scene, data) + scene.body_force), 0.0)
+
+    def step(carry, _):
+        u, v, f_old = carry
+        f = force(u)
+        dv = jnp.where(jnp.abs(v) > 0, v, 1.0)
+        k_local = jnp.where(jnp.abs(v) > 0, -(f - f_old) / (lam * dv), 0.0)
+        num = jnp.sum(u * k_local * u)
+        den = jnp.sum(u * u)
+        c = jnp.where((num > 0) & (den > 0), 2.0 * jnp.sqrt(jnp.where(num > 0, num, 0.0) / jnp.where(den > 0, den, 1.0)), 0.0)
+        c = jnp.minimum(c, 2.0)
+        v_new = ((2.0 - c) * v + 2.0 * f / lam) / (2.0 + c)
+        return (u + v_new, v_new, f), None
+
+    u0 = lifted(scene)
+    f0 = force(u0)
+    v0 = 0.5 * f0 / lam  # v^{1/2} = Δt F^0 / (2Λ)
+    state0 = (u0 + v0, v0, f0, jnp.asarray(1), jnp.asarray(1.0, lam.dtype))  # residual 1 at u_D
+
+    def cond(state):
+        *_, it, res = state
+        return (res > rtol) & (it < max_steps) & jnp.isfinite(res)
+
+    def body(state):
+        u, v, f, it, _ = state
+        (u, v, f), _ = jax.lax.scan(step, (u, v, f), None, length=chunk)
+        return u, v, f, it + chunk, jnp.linalg.norm(force(u)) / scale
+
+    u, v, _, it, res = jax.lax.while_loop(cond, body, state0)
+    return Solution(u=scene.constrain(u), v=v, rho=None, iterations=it, residual=res, converged=res <= rtol)

@@ -1,0 +1,175 @@
+"""Constitutive models against the continuum they are calibrated to."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import gpd_jax as gpd
+from gpd_jax import materials as M
+
+E = 200e9
+MODELS = [("bond", 1 / 3), ("lps", 0.3), ("correspondence", 0.3)]
+
+
+def square(dx, m, model, nu, **kw):
+    p = gpd.grid([-0.5, -0.5], [0.5, 0.5], dx, thickness=1e-3)
+    nl = gpd.neighbours.build(p, m * dx)
+    mat = M.MODELS[model](E=E, nu=nu, thickness=1e-3, plane="plane_stress", **kw)
+    return gpd.Scene(p, nl, mat, m * dx)
+
+
+def deep_interior(scene):
+    x = np.asarray(scene.particles.x)
+    reach = 2 * float(scene.horizon) + scene.particles.spacing  # surface corrections reach 2δ
+    return np.all(np.abs(x) < 0.5 - reach, axis=1)
+
+
+def navier(H, nu):
+    """∇·σ of plane-stress elasticity for u_a = ½ H_abc x_b x_c: μ Δu + (λ* + μ) ∇∇·u."""
+    lam, mu = M.lame(E, nu, "plane_stress")
+    return mu * jnp.einsum("abb->a", H) + (lam + mu) * jnp.einsum("aab->b", H)
+
+
+@pytest.mark.parametrize(("model", "nu"), MODELS)
+def test_affine_displacement_gives_zero_interior_force(model, nu):
+    scene = square(0.02, 3, model, nu)
+    u = scene.particles.x @ jnp.array([[1e-3, 2e-4], [-3e-4, 5e-4]]).T + 1e-4
+    f = gpd.internal_force(u, scene)
+    scale = E * 1e-3 / 0.02  # a force density of the same strain over one spacing
+    assert float(jnp.max(jnp.abs(f[deep_interior(scene)]))) < 1e-12 * scale
+
+
+@pytest.mark.parametrize(("model", "nu"), MODELS)
+def test_manufactured_quadratic_field_matches_navier(model, nu):
+    rng = np.random.default_rng(0)
+    H = rng.normal(size=(2, 2, 2))
+    H = 1e-3 * 0.5 * (H + H.transpose(0, 2, 1))
+    errors = []
+    for m in (3, 4, 6):
+        scene = square(0.01, m, model, nu)
+        u = 0.5 * jnp.einsum("abc,nb,nc->na", H, scene.particles.x, scene.particles.x)
+        f = gpd.internal_force(u, scene)[deep_interior(scene)]
+        exact = navier(H, nu)
+        errors.append(float(jnp.max(jnp.linalg.norm(f - exact, axis=1)) / jnp.linalg.norm(exact)))
+    print(f"\n{model}: max relative error of the interior force density at m = 3, 4, 6: {errors}")
+    assert errors[-1] < 0.01 and errors[-1] < errors[0]
+
+
+@pytest.mark.parametrize("kernel", ["constant", "conical", "wendland_c2"])
+@pytest.mark.parametrize("plane", ["plane_stress", "plane_strain"])
+def test_micromodulus_reproduces_continuum_energy(kernel, plane):
+    # W = ¼ ∫ c ω (ξ·εξ)²/|ξ|³ dV equals ½ ε:C:ε for uniaxial strain, by quadrature in polar coordinates
+    nu = 1 / 3 if plane == "plane_stress" else 0.25
+    t, delta = 1e-3, 0.1
+    k = gpd.kernels.get(kernel)
+    c = float(M.micromodulus(E, t, delta, plane, k))
+    r = (np.arange(4000) + 0.5) * delta / 4000
+    th = (np.arange(720) + 0.5) * 2 * np.pi / 720
+    R, T = np.meshgrid(r, th, indexing="ij")
+    w = np.asarray(k(jnp.asarray(R), delta))
+    energy = 0.25 * np.sum(c * w * np.cos(T) ** 4 * R * R * t) * (delta / 4000) * (2 * np.pi / 720)
+    continuum = 0.5 * float(M.elasticity_tensor(E, nu, plane, 2)[0, 0, 0, 0])
+    assert energy == pytest.approx(continuum, rel=1e-5)
+
+
+def _bond_energy_density(scene, u):
+    """W_i = ¼ Σ_j k_ij (ξ·η)² V_j of the bond-based model."""
+    b = scene.bonds
+    k = scene.material.bond_data(scene)
+    return np.asarray(0.25 * b.sum(k * jnp.sum(b.xi * b.difference(u), -1) ** 2 * b.neighbour(scene.particles.volume)))
+
+
+@pytest.mark.parametrize("strain", [[[1, 0], [0, 0]], [[0, 1], [1, 0]], [[0.3, -0.8], [-0.8, 1.1]]])
+def test_calibrated_bulk_energy_is_exact_for_every_homogeneous_strain(strain):
+    eps = 1e-3 * jnp.asarray(strain, float)
+    W = 0.5 * float(jnp.einsum("ab,abcd,cd->", eps, M.elasticity_tensor(E, 1 / 3, "plane_stress", 2), eps))
+    u = lambda sc: sc.particles.x @ eps.T
+    directional = square(0.02, 3, "bond", 1 / 3, surface_correction=None)
+    continuum = square(0.02, 3, "bond", 1 / 3, surface_correction=None, calibration="continuum")
+    inner = deep_interior(directional)
+    err_dir = np.abs(_bond_energy_density(directional, u(directional))[inner] / W - 1).max()
+    err_cont = np.abs(_bond_energy_density(continuum, u(continuum))[inner] / W - 1).max()
+    print(f"\nbulk energy error for strain {strain}: continuum c {err_cont:.4f}, directional {err_dir:.2e}")
+    assert err_dir < 1e-12 and err_cont > 0.005
+
+
+def test_energy_surface_correction_fixes_edges():
+    # uniaxial strain: the corrected energy density is exact in the bulk and much closer at edges
+    eps = jnp.array([[1e-3, 0.0], [0.0, 0.0]])
+    W = 0.5 * 1e-6 * float(M.elasticity_tensor(E, 1 / 3, "plane_stress", 2)[0, 0, 0, 0])
+    err = {}
+    for name, sc in (("corrected", square(0.02, 3, "bond", 1 / 3)), ("plain", square(0.02, 3, "bond", 1 / 3, surface_correction=None))):
+        err[name] = np.abs(_bond_energy_density(sc, sc.particles.x @ eps.T) / W - 1)
+        inner = deep_interior(sc)
+    print(f"\nenergy density error (max, mean): plain {err['plain'].max():.3f}, {err['plain'].mean():.4f}; "
+          f"corrected {err['corrected'].max():.3f}, {err['corrected'].mean():.4f}")
+    assert err["corrected"][inner].max() < 1e-12
+    assert err["corrected"].mean() < err["plain"].mean() / 1.5 and err["corrected"].max() < 0.6 * err["plain"].max()
+
+
+def test_checkerboard_zero_energy_mode_is_suppressed():
+    # a checkerboard leaves F = I at interior particles of a regular grid: a zero-energy mode of
+    # the plain correspondence model, resisted once the stabilisation is on
+    results = {}
+    for gs in (0.0, 0.1):
+        scene = square(0.05, 3, "correspondence", 0.3, stabilisation=gs)
+        x = np.asarray(scene.particles.x)
+        parity = (np.rint(x[:, 0] / 0.05 - 0.5) + np.rint(x[:, 1] / 0.05 - 0.5)) % 2
+        u = jnp.asarray(np.stack([1e-6 * (2 * parity - 1), np.zeros(len(x))], 1))
+        f = gpd.internal_force(u, scene)
+        inner = deep_interior(scene)
+        results[gs] = float(-jnp.sum((u * f)[inner]))  # stored energy ~ −u·f
+    print(f"\ncheckerboard work −u·f at interior particles: plain {results[0.0]:.3e}, stabilised {results[0.1]:.3e}")
+    assert abs(results[0.0]) < 1e-9 * results[0.1]
+    assert results[0.1] > 0
+
+
+def test_svk_agrees_with_linear_for_small_strain():
+    scene = square(0.05, 3, "correspondence", 0.3, law="svk")
+    lin = square(0.05, 3, "correspondence", 0.3)
+    u = 1e-7 * jnp.sin(3 * scene.particles.x)
+    f_svk, f_lin = gpd.internal_force(u, scene), gpd.internal_force(u, lin)
+    assert float(jnp.max(jnp.abs(f_svk - f_lin))) < 1e-5 * float(jnp.max(jnp.abs(f_lin)))
+
+
+@pytest.mark.parametrize(
+    ("call", "match"),
+    [
+        (lambda: M.BondBased(E=E, nu=0.3), r"nu must be 0.333333 for the bond-based model in plane_stress"),
+        (lambda: M.BondBased(E=E, nu=0.3, plane="3d"), r"nu must be 0.25 for the bond-based model in 3d"),
+        (lambda: M.BondBased(E=-1.0), "E must be finite and > 0"),
+        (lambda: M.StateBased(E=0.0, nu=0.3), "E must be finite and > 0"),
+        (lambda: M.StateBased(E=E, nu=0.5), r"nu must lie in \(-1.0, 0.5\)"),
+        (lambda: M.StateBased(E=E, nu=-1.2), r"nu must lie in \(-1.0, 0.5\)"),
+        (lambda: M.StateBased(E=E, nu=0.3, density=0.0), "density must be finite and > 0"),
+        (lambda: M.StateBased(E=E, nu=0.3, thickness=-1e-3), "thickness must be finite and > 0"),
+        (lambda: M.StateBased(E=E, nu=0.3, plane="axisymmetric"), "unknown plane 'axisymmetric'"),
+        (lambda: M.Correspondence(E=E, nu=0.3, law="neo"), "unknown law 'neo'"),
+        (lambda: M.Correspondence(E=E, nu=0.3, stabilisation=-1.0), "stabilisation must be finite and >= 0"),
+        (lambda: M.BondBased(E=E, surface_correction="volume"), "unknown surface_correction 'volume'"),
+    ],
+)
+def test_bad_material_input(call, match):
+    with pytest.raises(ValueError, match=match):
+        call()
+
+
+def test_material_dimension_must_match_particles():
+    p = gpd.grid([0, 0, 0], [1, 1, 1], 0.25)
+    nl = gpd.neighbours.build(p, 0.5)
+    with pytest.raises(ValueError, match="needs 2-D particles; the scene's particles are 3-D"):
+        gpd.Scene(p, nl, M.StateBased(E=E, nu=0.3), 0.5)
+
+
+def test_3d_lps_manufactured_solution():
+    p = gpd.grid([-0.8] * 3, [0.8] * 3, 0.1)
+    nl = gpd.neighbours.build(p, 0.3)
+    scene = gpd.Scene(p, nl, M.StateBased(E=E, nu=0.25, plane="3d"), 0.3)
+    u = 1e-3 * jnp.stack([p.x[:, 0] ** 2, p.x[:, 1] * p.x[:, 0], jnp.zeros(p.n)], 1)
+    lam, mu = M.lame(E, 0.25, "3d")
+    # Δu = (2, 0, 0)e-3, ∇∇·u = ∇(2x + x) = (3, 0, 0)e-3
+    exact = 1e-3 * jnp.array([2 * mu + 3 * (lam + mu), 0.0, 0.0])
+    i = int(jnp.argmin(jnp.linalg.norm(p.x, axis=1)))  # a particle 2δ + Δx from every face
+    f = gpd.internal_force(u, scene)[i]
+    assert float(jnp.linalg.norm(f - exact) / jnp.linalg.norm(exact)) < 0.05
