@@ -175,24 +175,15 @@ class BondBased(Material):
         k = c * scene.influence() / scene.bonds.length**3
         if self.calibration == "directional" and self.dim == 2:
             a, b = self._directional_factor(c, scene)
-            xi = scene.bonds.xi
-            cos4 = 1.0 - 8.0 * (xi[..., 0] * xi[..., 1]) ** 2 / scene.bonds.length**4  # cos 4θ
-            k = k * (a + b * cos4)
+            k = k * (a + b * _cos4(scene.bonds))
         if self.surface_correction == "energy":
             k = k * self._energy_factor(k, scene)
         return k
 
     def _directional_factor(self, c, scene: Scene):
         """(a, b) of the bond factor a + b cos 4θ from the square-lattice stencil (2-D)."""
-        h = scene.particles.spacing
-        reach = int(np.ceil(scene.bonds.radius / h))
-        p, q = np.meshgrid(np.arange(-reach, reach + 1), np.arange(-reach, reach + 1), indexing="ij")
-        off = np.stack([p.ravel(), q.ravel()], 1) * h
-        r_np = np.linalg.norm(off, axis=1)
-        keep = (r_np > 0) & (r_np < scene.bonds.radius)
-        off, r = jnp.asarray(off[keep]), jnp.asarray(r_np[keep])
-        w = kernels.bond_weight(scene.kernel, r, scene.horizon, spacing=h)
-        k = c * w / r**3 * (h * h * self.thickness)
+        off, r, wv = _lattice_stencil(scene)
+        k = c * wv / r**3
         c2 = (off[:, 0] / r) ** 2
         s2 = 1.0 - c2
         cos4 = 1.0 - 8.0 * c2 * s2
@@ -230,25 +221,45 @@ class BondBased(Material):
 
 class StateBased(Material):
     """Linear peridynamic solid (LPS, ordinary state-based; Silling et al. 2007; 2-D forms of
-    Le, Silling & Bobaru 2014), linearised in the displacement:
+    Le, Silling & Bobaru 2014), linearised in the displacement. With the strain energy density
 
-        e_ij = ξ·η/|ξ|,   m_i = Σ_j ω |ξ|² V_j,   θ_i = (d/m_i) Σ_j ω |ξ| e_ij V_j,
-        t_ij = (d κ θ_i / m_i) ω |ξ| + α_i ω (e_ij − θ_i |ξ|/d),
-        f_i = Σ_j (t_ij + t_ji) ξ/|ξ| V_j,
+        W_i = (κ/2) θ_i² + (α/(2 m_i)) Σ_j ω f_ij (e^d_ij)² V_j,
+        e_ij = ξ·η/|ξ|,  m_i = Σ_j ω |ξ|² V_j,  θ_i = (d/m_i) Σ_j ω |ξ| e_ij V_j,  e^d = e − θ|ξ|/d,
 
-    with κ = K, α = 15μ/m in 3-D and κ = λ* + μ, α = 8μ/m in 2-D (λ* of plane stress or strain,
-    see :func:`lame`). Any ν in (−1, 1/2).
+    the force state is t_ij = ∂W_i/∂e_ij / V_j and f_i = Σ_j (t_ij + t_ji) ξ/|ξ| V_j, with
+    κ = K, α = 15μ in 3-D and κ = λ* + μ, α = 8μ in 2-D (λ* of plane stress or strain, see
+    :func:`lame`). Any ν in (−1, 1/2).
+
+    ``calibration="directional"`` (2-D) sets f_ij = a + b cos 4θ_ij with a, b from the square
+    lattice's moments S_k = Σ ω |ξ|² cos^k(4θ) V so that the deviatoric energy of every
+    homogeneous strain is isotropic and exact (b = −a S1/S2, a = S0/(S0 − S1²/S2));
+    ``"continuum"`` uses f = 1.
     """
 
-    def __init__(self, E, nu, density=7850.0, thickness=1.0, plane="plane_stress"):
+    calibration: str = eqx.field(static=True)
+
+    def __init__(self, E, nu, density=7850.0, thickness=1.0, plane="plane_stress", calibration="directional"):
         _init(self, E, nu, density, thickness, plane)
+        self.calibration = calibration
+
+    def __check_init__(self):
+        choice("calibration", self.calibration, ("continuum", "directional"))
 
     def bond_data(self, scene: Scene):
         self.check_scene(scene)
         bonds = scene.bonds
         w = scene.influence() * bonds.neighbour(scene.particles.volume)  # ω V_j
         m = bonds.sum(w * bonds.length**2)
-        return w, m
+        if scene.has_ghosts:  # a ghost's neighbourhood is its source's, mirrored
+            m = m[scene.ghost_source]
+        f = jnp.ones_like(w)
+        if self.calibration == "directional" and self.dim == 2:
+            off, r, wl = _lattice_stencil(scene)
+            cos4 = 1.0 - 8.0 * (off[:, 0] * off[:, 1]) ** 2 / r**4
+            s0, s1, s2 = (jnp.sum(wl * r**2 * cos4**k) for k in range(3))
+            a = s0 / (s0 - s1**2 / s2)
+            f = a * (1.0 - s1 / s2 * _cos4(bonds))
+        return w, m, f
 
     def _moduli(self):
         lam, mu = lame(self.E, self.nu, self.plane)
@@ -257,23 +268,44 @@ class StateBased(Material):
         return lam + mu, 8 * mu
 
     def force_density(self, u, scene: Scene, data=None):
-        w, m = self.bond_data(scene) if data is None else data
+        w, m, f = self.bond_data(scene) if data is None else data
         bonds, d = scene.bonds, self.dim
         kappa, alpha = self._moduli()
         r = bonds.length
         e = jnp.sum(bonds.xi * bonds.difference(u), -1) / r
         theta = d / m * bonds.sum(w * r * e)
-        t = (d * kappa * theta / m)[:, None] * r + (alpha / m)[:, None] * (e - theta[:, None] * r / d)
-        t = jnp.where(bonds.mask, t * scene.influence(), 0.0)
+        ed = e - theta[:, None] * r / d
+        q = bonds.sum(w * f * ed * r)  # Σ ω f e^d |ξ| V (zero when f = 1)
+        t = ((d * kappa * theta / m - alpha * q / m**2)[:, None] * r + (alpha / m)[:, None] * f * ed) * scene.influence()
+        t = jnp.where(bonds.mask, t, 0.0)
         vj = bonds.neighbour(scene.particles.volume)
         return bonds.sum(((t + bonds.reverse(t)) * vj / r)[..., None] * bonds.xi)
 
     def bond_stiffness(self, scene: Scene, data):
-        # the direct (deviatoric) part of ∂f_i/∂u_j: α ω (1/m_i + 1/m_j)
-        _, m = data
+        # the direct (deviatoric) part of ∂f_i/∂u_j: α ω f (1/m_i + 1/m_j)
+        _, m, f = data
         _, alpha = self._moduli()
         inv_m = 1.0 / m
-        return alpha * scene.influence() * (inv_m[:, None] + scene.bonds.neighbour(inv_m))
+        return alpha * f * scene.influence() * (inv_m[:, None] + scene.bonds.neighbour(inv_m))
+
+
+def _cos4(bonds):
+    """cos 4θ of every bond (2-D)."""
+    return 1.0 - 8.0 * (bonds.xi[..., 0] * bonds.xi[..., 1]) ** 2 / bonds.length**4
+
+
+def _lattice_stencil(scene: Scene):
+    """Bond offsets, lengths and ω·V of the full square-lattice neighbourhood of the scene's
+    spacing and horizon (the bulk stencil of a regular grid)."""
+    h = scene.particles.spacing
+    reach = int(np.ceil(scene.bonds.radius / h))
+    p, q = np.meshgrid(np.arange(-reach, reach + 1), np.arange(-reach, reach + 1), indexing="ij")
+    off = np.stack([p.ravel(), q.ravel()], 1) * h
+    r = np.linalg.norm(off, axis=1)
+    keep = (r > 0) & (r < scene.bonds.radius)
+    off, r = jnp.asarray(off[keep]), jnp.asarray(r[keep])
+    w = kernels.bond_weight(scene.kernel, r, scene.horizon, spacing=h) * (h * h * scene.material.thickness)
+    return off, r, w
 
 
 class Correspondence(Material):

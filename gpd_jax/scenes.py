@@ -26,7 +26,7 @@ def plate_with_hole(
     load: float = PLATE["load"],
     horizon_max: float | None = None,
     kernel: str = "constant",
-    clamp: str = "mirror",
+    clamp: str | None = None,
     **material_options,
 ) -> Scene:
     """The plate with a central hole under tension (seed paper Fig. 6; DESIGN.md §5).
@@ -35,8 +35,10 @@ def plate_with_hole(
     δ = ``m`` dx. The bottom edge is clamped through a fictitious layer of particles as thick as
     the horizon below y = −side/2: ``clamp="mirror"`` (default) makes each ghost particle the
     negative of its mirror image in the plate (u = 0 on the edge itself; non-symmetric operator,
-    GMRES), ``clamp="rigid"`` holds the whole layer at u = 0 (symmetric, CG; the plate then
-    slips by about 0.3δ at the clamp, DESIGN.md §6). The top edge carries the total force
+    BiCGStab), ``clamp="rigid"`` holds the whole layer at u = 0 (symmetric, CG; the plate then
+    slips by about 0.3δ at the clamp, DESIGN.md §6). The default is the more accurate of the two
+    for the model, as measured against FEM at Δx = 0.5 mm: "mirror" for "bond" (0.51 % against
+    1.1 %) and "correspondence" (0.61 % against 2.0 %), "rigid" for "lps" (1.0 % against 1.6 %). The top edge carries the total force
     ``load`` [N] in +y as a uniform body force density on its first row of particles
     (σ0 = load / (side · thickness)). ``nu`` defaults to 1/3 (bond-based PD's value in plane
     stress). Sets: "top", "bottom", "clamp", "hole", "left", "right", "free" (left ∪ right),
@@ -51,6 +53,7 @@ def plate_with_hole(
     sets["free"] = np.concatenate([sets["left"], sets["right"]])
     bonds = neighbours.build(particles, horizon_max)
     nu = 1.0 / 3.0 if nu is None else nu
+    clamp = ("rigid" if model == "lps" else "mirror") if clamp is None else clamp
     if clamp not in ("mirror", "rigid"):
         raise ValueError(f"unknown clamp {clamp!r}; allowed: 'mirror', 'rigid'")
     x = np.asarray(particles.x)

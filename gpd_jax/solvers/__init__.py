@@ -29,6 +29,8 @@ def solve(scene: Scene, method: str = "static", *, dt=None, steps: int | None = 
     Non-finite results raise FloatingPointError naming the step (Verlet) and the particle.
     """
     choice("method", method, METHODS)
+    if "krylov" in options:
+        choice("krylov", options["krylov"], ("auto", "cg", "bicgstab", "gmres"))
     if not isinstance(scene, Scene):
         raise TypeError(f"scene must be a gpd_jax.Scene; got {type(scene).__name__}")
     if method == "verlet":

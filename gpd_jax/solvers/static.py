@@ -13,15 +13,16 @@ from ._common import Solution, lifted, load_norm, residual_force, stiffness_diag
 
 
 @eqx.filter_jit
-def solve_static(scene: Scene, *, rtol: float = 1e-8, max_steps: int = 20_000, krylov: str = "auto") -> Solution:
+def solve_static(scene: Scene, *, rtol: float = 1e-8, max_steps: int = 20_000, krylov: str = "auto", restart: int = 100) -> Solution:
     """Solve −V ∂f/∂u · δu = V (f_int(u_D) + b) on the free components, u = u_D + δu.
 
     The operator is ``jax.linearize`` of the internal force at the Dirichlet lift u_D (exact for
     the linear models), applied matrix-free. It is scaled symmetrically by the Jacobi diagonal
     of :func:`stiffness_diagonal` (equivalent to Jacobi-preconditioned CG) and the right-hand
     side is normalised, so that ``rtol`` bounds ||D^{-1/2} r|| / ||D^{-1/2} b||. ``krylov``:
-    "cg" (symmetric positive definite), "gmres", or "auto" (CG when the material's operator is
-    symmetric and the scene has no ghost particles). Differentiable by the implicit function theorem (lineax).
+    "cg" (symmetric positive definite), "bicgstab", "gmres" (restarted every ``restart``
+    iterations), or "auto": CG when the material's operator is symmetric and the scene has no
+    ghost particles, BiCGStab otherwise. Differentiable by the implicit function theorem (lineax).
     """
     data = scene.material.bond_data(scene)
     u_d = lifted(scene)
@@ -37,13 +38,17 @@ def solve_static(scene: Scene, *, rtol: float = 1e-8, max_steps: int = 20_000, k
         du = jnp.where(free, s * y, 0.0)
         return jnp.where(free, -s * vol * f_lin(du), y)
 
-    symmetric = (scene.material.symmetric and not scene.has_ghosts) if krylov == "auto" else krylov == "cg"
-    tags = (lx.symmetric_tag, lx.positive_semidefinite_tag) if symmetric else ()
+    if krylov == "auto":
+        krylov = "cg" if scene.material.symmetric and not scene.has_ghosts else "bicgstab"
+    tags = (lx.symmetric_tag, lx.positive_semidefinite_tag) if krylov == "cg" else ()
     operator = lx.FunctionLinearOperator(matvec, jax.eval_shape(lambda: b), tags=tags)
-    if symmetric:
-        solver = lx.CG(rtol=0.0, atol=rtol, norm=lx.internal.two_norm, max_steps=max_steps)
+    norm = lx.internal.two_norm
+    if krylov == "cg":
+        solver = lx.CG(rtol=0.0, atol=rtol, norm=norm, max_steps=max_steps)
+    elif krylov == "bicgstab":
+        solver = lx.BiCGStab(rtol=0.0, atol=rtol, norm=norm, max_steps=max_steps)
     else:
-        solver = lx.GMRES(rtol=0.0, atol=rtol, norm=lx.internal.two_norm, max_steps=max_steps, restart=50, stagnation_iters=50)
+        solver = lx.GMRES(rtol=0.0, atol=rtol, norm=norm, max_steps=max_steps, restart=restart, stagnation_iters=restart)
     sol = lx.linear_solve(operator, b / scale, solver, throw=False)
     u = scene.constrain(u_d + jnp.where(free, s * sol.value * scale, 0.0))
     r = jnp.linalg.norm(residual_force(u, scene, data)) / jnp.maximum(load_norm(scene, data), jnp.finfo(u.dtype).tiny)
