@@ -30,7 +30,7 @@ class PlateResult:
 
 
 def run_plate(dx=5e-4, m=3.0, model="bond", method="static", nu=None, *, side=0.05, radius=0.005, fem_reference=None,
-              solver_options=None, **scene_options) -> PlateResult:
+              solver_options=None, split_compile=True, **scene_options) -> PlateResult:
     """Build the reference plate, solve it, and compare with the converged FEM field.
 
     Reported: ux, uy at the particle nearest each probe point (GPD and FEM at that particle),
@@ -38,7 +38,8 @@ def run_plate(dx=5e-4, m=3.0, model="bond", method="static", nu=None, *, side=0.
     Kt = σyy/σ0 at the particle nearest (r, 0) (nonlocal strain, :func:`postprocess.stress`),
     the relative L2 error of u against FEM at the plate's particles, overall and excluding a
     band δ wide along the free edges (left, right, hole), wall times (setup, compile, solve),
-    the numbers of particles and bonds.
+    the numbers of particles and bonds. ``split_compile`` solves twice so that the first
+    call's extra time is reported as compile time; otherwise one solve is timed whole.
     """
     nu = 1 / 3 if nu is None else nu
     t0 = time.perf_counter()
@@ -49,10 +50,11 @@ def run_plate(dx=5e-4, m=3.0, model="bond", method="static", nu=None, *, side=0.
     options = dict(solver_options or {})
     t0 = time.perf_counter()
     sol = jax.block_until_ready(solve(scene, method, **options))
-    first = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    sol = jax.block_until_ready(solve(scene, method, **options))
-    run = time.perf_counter() - t0
+    first = run = time.perf_counter() - t0
+    if split_compile:
+        t0 = time.perf_counter()
+        sol = jax.block_until_ready(solve(scene, method, **options))
+        run = time.perf_counter() - t0
 
     plate = np.asarray(scene.sets["plate"])
     x = np.asarray(scene.particles.x)
@@ -75,19 +77,22 @@ def run_plate(dx=5e-4, m=3.0, model="bond", method="static", nu=None, *, side=0.
     top = np.asarray(scene.sets["top"])
     q["mean_uy_top"] = float(u[top, 1].mean())
     q["fem_mean_uy_top"] = float(u_fem[top, 1].mean())
-    i = int(postprocess.nearest(scene, [(radius, 0.0)], among=plate)[0])
-    q["sigma_yy(r,0)"] = float(sigma[i, 1, 1])
+    q["sigma_yy(r,0)"] = float(postprocess.recovered_stress_at(u, scene, (radius, 0.0), among=plate)[1, 1])
     q["kt"] = q["sigma_yy(r,0)"] / sigma0
-    q["stress_probe"] = x[i].tolist()
-    q["fem_sigma_yy_at_probe"] = float(ref.stress_at(x[i : i + 1])[0, 1, 1])
     q["fem_kt"] = fem_q["kt"]
+    # the same recovery applied to the FEM field at the same particles: the recovery's own bias
+    q["fem_kt_recovered"] = float(postprocess.recovered_stress_at(u_fem, scene, (radius, 0.0), among=plate)[1, 1]) / sigma0
+    i = int(postprocess.nearest(scene, [(radius, 0.0)], among=plate)[0])
+    q["stress_probe"] = x[i].tolist()
+    q["kt_nonlocal"] = float(sigma[i, 1, 1]) / sigma0
+    q["fem_kt_at_probe"] = float(ref.stress_at(x[i : i + 1])[0, 1, 1]) / sigma0
     q["error_l2"] = float(np.linalg.norm(diff) / np.linalg.norm(u_fem[plate]))
     q["error_l2_interior"] = float(np.linalg.norm(diff[~band]) / np.linalg.norm(u_fem[plate][~band]))
     q["iterations"] = int(sol.iterations)
     q["residual"] = float(sol.residual)
     q["converged"] = bool(sol.converged)
     q["time_setup_s"] = setup
-    q["time_compile_s"] = max(first - run, 0.0)
+    q["time_compile_s"] = max(first - run, 0.0) if split_compile else float("nan")
     q["time_solve_s"] = run
     return PlateResult(scene, sol, ref, q, u_fem, sigma)
 
@@ -99,8 +104,9 @@ def table(q: dict) -> str:
         for c in ("ux", "uy"):
             rows.append(f"{c + name:<16}{q[c + name]:>14.5e}{q['fem_' + c + name]:>14.5e}")
     rows.append(f"{'mean uy top':<16}{q['mean_uy_top']:>14.5e}{q['fem_mean_uy_top']:>14.5e}")
-    rows.append(f"{'σyy near (r,0)':<16}{q['sigma_yy(r,0)']:>14.5e}{q['fem_sigma_yy_at_probe']:>14.5e}")
-    rows.append(f"{'Kt':<16}{q['kt']:>14.4f}{q['fem_kt']:>14.4f}   (FEM at (r,0) exactly; GPD at the particle {q['stress_probe']})")
+    rows.append(f"{'σyy(r,0)':<16}{q['sigma_yy(r,0)']:>14.5e}{q['fem_kt'] * q['sigma_yy(r,0)'] / q['kt']:>14.5e}")
+    rows.append(f"{'Kt':<16}{q['kt']:>14.4f}{q['fem_kt']:>14.4f}   (patch recovery at (r,0); on the FEM field it gives {q['fem_kt_recovered']:.4f})")
+    rows.append(f"{'Kt nonlocal':<16}{q['kt_nonlocal']:>14.4f}{q['fem_kt_at_probe']:>14.4f}   (at the particle {np.round(q['stress_probe'], 6).tolist()})")
     rows.append(f"relative L2 error of u: {100 * q['error_l2']:.3f} % overall, {100 * q['error_l2_interior']:.3f} % away from free edges")
     rows.append(f"{q['particles']} particles, {q['bonds']} bonds; {q['method']}: {q['iterations']} iterations, "
                 f"residual {q['residual']:.2e}, converged {q['converged']}")

@@ -60,7 +60,7 @@ def solve(scene: Scene, method: str = "static", *, dt=None, steps: int | None = 
     else:
         sol = solve_static(scene, **options)
     if is_concrete(sol.u):
-        report_non_finite(sol.u, scene)
+        report_non_finite(sol.u, scene, sol.iterations if method == "relaxation" else None)
     return sol
 
 
