@@ -33,30 +33,3 @@ def nearest(scene: Scene, points, among=None) -> np.ndarray:
     d = np.linalg.norm(x[candidates][None] - np.asarray(points, float)[:, None], axis=-1)
     return candidates[np.argmin(d, axis=1)]
 
-
-def recovered_gradient(u, scene: Scene, point, *, radius=None, degree: int = 3, among=None) -> np.ndarray:
-    """∇u at ``point`` (d×d, H_ab = ∂u_a/∂x_b) from a least-squares polynomial of ``degree``
-    fitted to the particle displacements within ``radius`` (default 4.5 Δx) of the point — a
-    local patch recovery (in the spirit of Zienkiewicz–Zhu) that can evaluate the gradient at
-    a point on the boundary, where the nonlocal strain of :func:`strain` is one-sided. 2-D."""
-    x = np.asarray(scene.particles.x)
-    h = scene.particles.spacing
-    radius = 4.5 * h if radius is None else radius
-    cand = np.arange(len(x)) if among is None else np.asarray(among)
-    near = cand[np.linalg.norm(x[cand] - np.asarray(point), axis=1) < radius]
-    powers = [(i, j) for i in range(degree + 1) for j in range(degree + 1 - i)]
-    if len(near) < len(powers):
-        raise ValueError(f"radius {radius:.3g} m holds {len(near)} particles; a degree-{degree} fit needs {len(powers)}")
-    s = (x[near] - np.asarray(point)) / h
-    A = np.stack([s[:, 0] ** i * s[:, 1] ** j for i, j in powers], 1)
-    coef = np.linalg.lstsq(A, np.asarray(u)[near], rcond=None)[0]
-    return np.stack([coef[powers.index((1, 0))], coef[powers.index((0, 1))]], 1) / h
-
-
-def recovered_stress_at(u, scene: Scene, point, **kwargs) -> np.ndarray:
-    """Cauchy stress [Pa] at ``point`` from :func:`recovered_gradient` and the material's
-    effective continuum."""
-    m = scene.material
-    H = recovered_gradient(u, scene, point, **kwargs)
-    C = np.asarray(elasticity_tensor(m.E, m.nu, m.plane, scene.dim))
-    return np.einsum("abcd,cd->ab", C, 0.5 * (H + H.T))

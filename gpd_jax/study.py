@@ -77,14 +77,11 @@ def run_plate(dx=5e-4, m=3.0, model="bond", method="static", nu=None, *, side=0.
     top = np.asarray(scene.sets["top"])
     q["mean_uy_top"] = float(u[top, 1].mean())
     q["fem_mean_uy_top"] = float(u_fem[top, 1].mean())
-    q["sigma_yy(r,0)"] = float(postprocess.recovered_stress_at(u, scene, (radius, 0.0), among=plate)[1, 1])
-    q["kt"] = q["sigma_yy(r,0)"] / sigma0
-    q["fem_kt"] = fem_q["kt"]
-    # the same recovery applied to the FEM field at the same particles: the recovery's own bias
-    q["fem_kt_recovered"] = float(postprocess.recovered_stress_at(u_fem, scene, (radius, 0.0), among=plate)[1, 1]) / sigma0
     i = int(postprocess.nearest(scene, [(radius, 0.0)], among=plate)[0])
     q["stress_probe"] = x[i].tolist()
-    q["kt_nonlocal"] = float(sigma[i, 1, 1]) / sigma0
+    q["sigma_yy(r,0)"] = float(sigma[i, 1, 1])
+    q["kt"] = q["sigma_yy(r,0)"] / sigma0
+    q["fem_kt"] = fem_q["kt"]
     q["fem_kt_at_probe"] = float(ref.stress_at(x[i : i + 1])[0, 1, 1]) / sigma0
     q["error_l2"] = float(np.linalg.norm(diff) / np.linalg.norm(u_fem[plate]))
     q["error_l2_interior"] = float(np.linalg.norm(diff[~band]) / np.linalg.norm(u_fem[plate][~band]))
@@ -104,9 +101,8 @@ def table(q: dict) -> str:
         for c in ("ux", "uy"):
             rows.append(f"{c + name:<16}{q[c + name]:>14.5e}{q['fem_' + c + name]:>14.5e}")
     rows.append(f"{'mean uy top':<16}{q['mean_uy_top']:>14.5e}{q['fem_mean_uy_top']:>14.5e}")
-    rows.append(f"{'σyy(r,0)':<16}{q['sigma_yy(r,0)']:>14.5e}{q['fem_kt'] * q['sigma_yy(r,0)'] / q['kt']:>14.5e}")
-    rows.append(f"{'Kt':<16}{q['kt']:>14.4f}{q['fem_kt']:>14.4f}   (patch recovery at (r,0); on the FEM field it gives {q['fem_kt_recovered']:.4f})")
-    rows.append(f"{'Kt nonlocal':<16}{q['kt_nonlocal']:>14.4f}{q['fem_kt_at_probe']:>14.4f}   (at the particle {np.round(q['stress_probe'], 6).tolist()})")
+    rows.append(f"{'Kt':<16}{q['kt']:>14.4f}{q['fem_kt']:>14.4f}   (GPD at the particle nearest (r,0), "
+                f"{np.round(q['stress_probe'], 6).tolist()}; FEM there: {q['fem_kt_at_probe']:.4f})")
     rows.append(f"relative L2 error of u: {100 * q['error_l2']:.3f} % overall, {100 * q['error_l2_interior']:.3f} % away from free edges")
     rows.append(f"{q['particles']} particles, {q['bonds']} bonds; {q['method']}: {q['iterations']} iterations, "
                 f"residual {q['residual']:.2e}, converged {q['converged']}")

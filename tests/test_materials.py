@@ -173,3 +173,14 @@ def test_3d_lps_manufactured_solution():
     i = int(jnp.argmin(jnp.linalg.norm(p.x, axis=1)))  # a particle 2δ + Δx from every face
     f = gpd.internal_force(u, scene)[i]
     assert float(jnp.linalg.norm(f - exact) / jnp.linalg.norm(exact)) < 0.05
+
+
+@pytest.mark.parametrize("kernel", ["constant", "conical", "wendland_c2"])
+def test_micromodulus_3d_reproduces_continuum_energy(kernel):
+    # uniaxial strain in 3-D: W = ¼ c (4π/5) ∫_0^δ ω r³ dr (∫ cos⁴φ sin φ dφ = 2/5) = ½ C_1111, ν = 1/4
+    delta = 0.1
+    k = gpd.kernels.get(kernel)
+    c = float(M.micromodulus(E, 1.0, delta, "3d", k))
+    r = (np.arange(20000) + 0.5) * delta / 20000
+    energy = 0.25 * c * (4 * np.pi / 5) * np.sum(np.asarray(k(jnp.asarray(r), delta)) * r**3) * delta / 20000
+    assert energy == pytest.approx(0.5 * float(M.elasticity_tensor(E, 0.25, "3d", 3)[0, 0, 0, 0]), rel=1e-6)
