@@ -73,11 +73,7 @@ class Material(eqx.Module):
         positive("E", self.E)
         positive("density", self.density)
         positive("thickness", self.thickness)
-        low, high = self.nu_range()
-        in_range("nu", self.nu, low, high)
-
-    def nu_range(self) -> tuple[float, float]:
-        return (-1.0, 0.5)
+        in_range("nu", self.nu, -1.0, 0.5)
 
     @property
     def dim(self) -> int:

@@ -1,6 +1,5 @@
 """Constitutive models against the continuum they are calibrated to."""
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest

@@ -51,12 +51,12 @@ def solve_verlet(scene: Scene, dt, steps: int, *, u0=None, v0=None, rho0=None, r
         if scene.continuity:
             rho_new = state.rho + dt * density_rate(v_half, state.rho, scene, omega)
         new = State(u_new, v_new, rho_new)
-        finite = jnp.all(jnp.isfinite(u_new)) & jnp.all(jnp.isfinite(v_new))
+        row_bad = ~(jnp.all(jnp.isfinite(u_new), axis=1) & jnp.all(jnp.isfinite(v_new), axis=1))
+        finite = ~jnp.any(row_bad)
         ok = (bad < 0) & finite
         state = jax.tree.map(lambda a_, b_: jnp.where(ok, a_, b_), new, state)
         a = jnp.where(ok, a_new, a)
         first = (bad < 0) & ~finite
-        row_bad = ~(jnp.all(jnp.isfinite(u_new), axis=1) & jnp.all(jnp.isfinite(v_new), axis=1))
         where_bad = jnp.where(first, jnp.argmax(row_bad), where_bad)
         bad = jnp.where(first, n, bad)
         out = None
