@@ -9,10 +9,12 @@ import jax.numpy as jnp
 from ..equations import internal_force
 from ..scene import Scene
 from ._common import Solution, lifted, load_norm, stiffness_diagonal
+from .static import choose_krylov, krylov_solve, scaled_operator
 
 
 @eqx.filter_jit
-def solve_relaxation(scene: Scene, *, rtol: float = 1e-8, max_steps: int = 200_000, chunk: int = 200) -> Solution:
+def solve_relaxation(scene: Scene, *, rtol: float = 1e-8, max_steps: int = 200_000, chunk: int = 200,
+                     tangent_rtol: float = 1e-12) -> Solution:
     """Adaptive dynamic relaxation with Δt = 1 and the fictitious diagonal density
     Λ_ii = ¼ Δt² Σ_j |K_ij| (Gershgorin bound from the bond stiffness, twice the diagonal):
 
@@ -20,7 +22,9 @@ def solve_relaxation(scene: Scene, *, rtol: float = 1e-8, max_steps: int = 200_0
         v^{n+½} = ((2 − c^n Δt) v^{n−½} + 2 Δt F^n / Λ) / (2 + c^n Δt),  u^{n+1} = u^n + Δt v^{n+½},
 
     with F = V (f_int + b) on free components. Runs ``chunk`` steps per ``lax.scan`` inside a
-    ``lax.while_loop`` until ||F|| / ||F(u_D)|| < ``rtol`` or ``max_steps``.
+    ``lax.while_loop`` until ||F|| / ||F(u_D)|| < ``rtol`` or ``max_steps``. Derivatives come
+    from the equilibrium R(u; θ) = 0 by the implicit function theorem (``lax.custom_root``; each
+    tangent or cotangent is one Krylov solve to ``tangent_rtol``), not from the iterations.
     """
     data = scene.material.bond_data(scene)
     free = ~scene.fixed
@@ -43,19 +47,32 @@ def solve_relaxation(scene: Scene, *, rtol: float = 1e-8, max_steps: int = 200_0
         v_new = ((2.0 - c) * v + 2.0 * f / lam) / (2.0 + c)
         return (u + v_new, v_new, f), None
 
-    u0 = lifted(scene)
-    f0 = force(u0)
-    v0 = 0.5 * f0 / lam  # v^{1/2} = Δt F^0 / (2Λ)
-    state0 = (u0 + v0, v0, f0, jnp.asarray(1), jnp.asarray(1.0, lam.dtype))  # residual 1 at u_D
+    def relax(_, u_start):
+        f0 = force(u_start)
+        v0 = 0.5 * f0 / lam  # v^{1/2} = Δt F^0 / (2Λ)
+        state0 = (u_start + v0, v0, f0, jnp.asarray(1), jnp.asarray(1.0, lam.dtype))  # residual 1 at u_D
 
-    def cond(state):
-        *_, it, res = state
-        return (res > rtol) & (it < max_steps) & jnp.isfinite(res)
+        def cond(state):
+            *_, it, res = state
+            return (res > rtol) & (it < max_steps) & jnp.isfinite(res)
 
-    def body(state):
-        u, v, f, it, _ = state
-        (u, v, f), _ = jax.lax.scan(step, (u, v, f), None, length=chunk)
-        return u, v, f, it + chunk, jnp.linalg.norm(force(u)) / scale
+        def body(state):
+            u, v, f, it, _ = state
+            (u, v, f), _ = jax.lax.scan(step, (u, v, f), None, length=chunk)
+            return u, v, f, it + chunk, jnp.linalg.norm(force(u)) / scale
 
-    u, v, _, it, res = jax.lax.while_loop(cond, body, state0)
-    return Solution(u=scene.constrain(u), v=v, rho=None, iterations=it, residual=res, converged=res <= rtol)
+        u, v, _, it, res = jax.lax.while_loop(cond, body, state0)
+        return scene.constrain(u), (v, it.astype(res.dtype), res)  # float aux: custom_root needs it
+
+    # the equilibrium R(u; θ) = 0 (prescribed and ghost components pinned by u = constrain(u)),
+    # differentiated implicitly by lax.custom_root: derivatives never see the iterations
+    def equilibrium(u):
+        return jnp.where(free, force(u), u - scene.constrain(u))
+
+    def tangent_solve(g, y):
+        matvec, s = scaled_operator(scene, data, lambda du: -g(du))
+        z, _ = krylov_solve(matvec, -s * y, krylov=choose_krylov(scene, "auto"), rtol=tangent_rtol, max_steps=20_000)
+        return s * z
+
+    u, (v, it, res) = jax.lax.custom_root(equilibrium, lifted(scene), relax, tangent_solve, has_aux=True)
+    return Solution(u=u, v=v, rho=None, iterations=it.astype(int), residual=res, converged=res <= rtol)

@@ -5,6 +5,7 @@ from __future__ import annotations
 import equinox as eqx
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from ..equations import State, continuity_kernel, density_rate, internal_force
 from ..scene import Scene
@@ -12,7 +13,8 @@ from ._common import Solution, lifted, load_norm, residual_force
 
 
 @eqx.filter_jit
-def solve_verlet(scene: Scene, dt, steps: int, *, u0=None, v0=None, rho0=None, record_energy: bool = False) -> Solution:
+def solve_verlet(scene: Scene, dt, steps: int, *, u0=None, v0=None, rho0=None, record_energy: bool = False,
+                 checkpoint_every: int | None = None) -> Solution:
     """Velocity Verlet for ρ0 dv/dt = f_int(u) + b, du/dt = v (and dρ/dt of the continuity
     equation when the scene switches it on):
 
@@ -23,6 +25,10 @@ def solve_verlet(scene: Scene, dt, steps: int, *, u0=None, v0=None, rho0=None, r
     where (−1 if none). With
     ``record_energy`` the kinetic and strain energies [J] of every step are returned in
     ``history`` (strain energy −½ Σ V u·f_int(u), exact for the linear models).
+
+    Reverse-mode derivatives run through the scan with ``jax.checkpoint`` on chunks of
+    ``checkpoint_every`` steps (default ⌈√steps⌉): only the chunk boundaries are stored and each
+    chunk is recomputed once, so memory grows like √steps instead of steps.
     """
     material = scene.material
     data = material.bond_data(scene)
@@ -68,7 +74,16 @@ def solve_verlet(scene: Scene, dt, steps: int, *, u0=None, v0=None, rho0=None, r
 
     a0, _ = accel(u)
     carry = (State(u, v, rho), a0, jnp.asarray(-1), jnp.asarray(-1))
-    (state, _, bad, where_bad), out = jax.lax.scan(step, carry, jnp.arange(1, steps + 1))
+    chunk = max(1, int(np.ceil(np.sqrt(steps)))) if checkpoint_every is None else int(checkpoint_every)
+    n_chunks, rest = divmod(steps, chunk)
+    numbers = jnp.arange(1, steps + 1)
+    run_chunk = jax.checkpoint(lambda c, ns: jax.lax.scan(step, c, ns))
+    carry, out = jax.lax.scan(run_chunk, carry, numbers[: n_chunks * chunk].reshape(n_chunks, chunk))
+    out = jax.tree.map(lambda o: o.reshape((n_chunks * chunk,) + o.shape[2:]), out)
+    if rest:
+        carry, tail = jax.lax.scan(step, carry, numbers[n_chunks * chunk :])
+        out = jax.tree.map(lambda a_, b_: jnp.concatenate([a_, b_]), out, tail)
+    state, _, bad, where_bad = carry
     history = {"first_bad_step": bad, "bad_particle": where_bad}
     if record_energy:
         history["kinetic"], history["strain"] = out

@@ -1,0 +1,108 @@
+"""Exact gradients through the solvers, checked against central finite differences."""
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import gpd_jax as gpd
+from gpd_jax import study
+
+DX = 1e-3
+
+
+@pytest.fixture(scope="module")
+def scenes():
+    bond = gpd.scenes.plate_with_hole(dx=DX, m=3.0, horizon_max=3.2 * DX)
+    lps = gpd.scenes.plate_with_hole(dx=DX, m=3.0, model="lps", nu=0.3, horizon_max=3.2 * DX)
+    return {"bond": bond, "lps": lps}
+
+
+PARAMS = {  # name -> (model, getter); the load is a scale on the body force
+    "E": ("bond", lambda s: s.material.E),
+    "nu": ("lps", lambda s: s.material.nu),
+    "horizon": ("bond", lambda s: s.horizon),
+    "load": ("bond", None),
+}
+
+
+def outputs(scene, method, rtol):
+    """Mean top-edge uy and u at the particles nearest the probe points [m]."""
+    probes = gpd.postprocess.nearest(scene, list(study.probe_points(0.05, 0.005).values()), among=scene.sets["plate"])
+    sol = gpd.solve(scene, method, rtol=rtol)
+    return jnp.concatenate([sol.u[scene.sets["top"], 1].mean()[None], sol.u[probes].ravel()])
+
+
+def with_param(scene, name, value):
+    if name == "load":
+        return eqx.tree_at(lambda s: s.body_force, scene, value * scene.body_force)
+    return eqx.tree_at(PARAMS[name][1], scene, value)
+
+
+def base_value(scene, name):
+    return jnp.asarray(1.0) if name == "load" else PARAMS[name][1](scene)
+
+
+CASES = [(name, "static", 1e-12, 1e-6) for name in PARAMS] + [(name, "relaxation", 1e-11, 1e-5) for name in ("E", "horizon")]
+
+
+@pytest.mark.parametrize(("name", "method", "rtol", "tol"), CASES)
+def test_gradients_match_central_differences(scenes, name, method, rtol, tol):
+    scene = scenes[PARAMS[name][0]]
+    theta = base_value(scene, name)
+    f = lambda t: outputs(with_param(scene, name, t), method, rtol)
+    jac = jax.jacfwd(f)(theta)  # forward mode: one tangent solve for all outputs
+    grad_top = jax.grad(lambda t: f(t)[0])(theta)  # reverse mode: one adjoint solve
+    assert bool(jnp.all(jnp.isfinite(jac)))
+    print(f"\n{method}, d/d{name}: AD {float(jac[0]):.8e} (reverse {float(grad_top):.8e})")
+    best = np.inf
+    for h in (1e-3, 1e-4, 1e-5):
+        fd = (f(theta * (1 + h)) - f(theta * (1 - h))) / (2 * h * theta)
+        big = jnp.abs(fd) > 1e-3 * jnp.max(jnp.abs(fd))  # components that are not ~0 by symmetry
+        err = float(jnp.max(jnp.abs(jac - fd)[big] / jnp.abs(fd)[big]))
+        best = min(best, err)
+        print(f"  h = {h:.0e}: FD {float(fd[0]):.8e}, max relative difference {err:.2e}")
+    assert float(abs(grad_top / jac[0] - 1)) < 1e-8
+    assert best <= tol
+
+
+@pytest.mark.parametrize("ratio", [np.sqrt(10) - 0.5, np.sqrt(8) + 0.5, 3.0])
+def test_horizon_gradient_is_finite_where_bonds_enter_or_leave(scenes, ratio):
+    scene = scenes["bond"]
+    f = lambda d: gpd.solve(with_param(scene, "horizon", d), "static", rtol=1e-10).u[scene.sets["top"], 1].mean()
+    g = jax.grad(f)(jnp.asarray(ratio * DX))
+    assert np.isfinite(float(g)) and float(g) != 0.0
+
+
+@pytest.mark.parametrize("name", ["E", "horizon", "load"])
+def test_taylor_remainder_is_second_order(scenes, name):
+    scene = scenes[PARAMS[name][0]]
+    theta = base_value(scene, name)
+    f = lambda t: gpd.solve(with_param(scene, name, t), "static", rtol=1e-13).u[scene.sets["top"], 1].mean()
+    f0, g = jax.value_and_grad(f)(theta)
+    hs = theta * np.array([8e-3, 4e-3, 2e-3, 1e-3])  # below the 3.5 % change of δ at which a bond enters
+    rem = np.array([abs(float(f(theta + h) - f0 - h * g)) for h in hs])
+    orders = np.log(rem[:-1] / rem[1:]) / np.log(2)
+    print(f"\nTaylor remainder for {name}: {rem} orders {orders}")
+    if name == "load":  # u is linear in the load: the remainder is rounding only
+        assert rem.max() < 1e-12 * abs(float(f0))
+    else:
+        assert np.all(orders > 1.8)
+
+
+def test_verlet_gradient_matches_central_differences():
+    dx = 0.125
+    p = gpd.grid([-3 * dx, 0], [2.0, 0.5], dx, thickness=0.01)
+    nl = gpd.neighbours.build(p, 3 * dx)
+    clamp = np.flatnonzero(np.asarray(p.x[:, 0]) < 0)
+    tip = np.flatnonzero(np.asarray(p.x[:, 0]) > 2.0 - dx)
+    scene = gpd.Scene(p, nl, gpd.BondBased(E=1e9, density=1000.0, thickness=0.01), 3 * dx,
+                      dirichlet=[gpd.Dirichlet(clamp)], loads=[gpd.BodyForce(tip, np.array([0.0, -1e5]))])
+    dt = 0.5 * float(gpd.stable_time_step(scene))
+    f = lambda E: gpd.solve(eqx.tree_at(lambda s: s.material.E, scene, E), "verlet", steps=2000, dt=dt).u[tip, 1].mean()
+    E = scene.material.E
+    g = jax.grad(f)(E)
+    fd = (f(E * (1 + 1e-4)) - f(E * (1 - 1e-4))) / (2e-4 * E)
+    print(f"\nVerlet, 2000 steps: dU/dE AD {float(g):.8e}, FD {float(fd):.8e}")
+    assert float(abs(g / fd - 1)) <= 1e-4
