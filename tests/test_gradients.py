@@ -106,3 +106,26 @@ def test_verlet_gradient_matches_central_differences():
     fd = (f(E * (1 + 1e-4)) - f(E * (1 - 1e-4))) / (2e-4 * E)
     print(f"\nVerlet, 2000 steps: dU/dE AD {float(g):.8e}, FD {float(fd):.8e}")
     assert float(abs(g / fd - 1)) <= 1e-4
+
+
+def test_batched_solves_over_horizons_in_one_compiled_call(scenes):
+    scene = gpd.scenes.plate_with_hole(dx=DX, m=3.0, horizon_max=3.5 * DX)
+    top = scene.sets["top"]
+    f = lambda d: gpd.solvers.solve_static(with_param(scene, "horizon", d), rtol=1e-10).u[top, 1].mean()
+    horizons = jnp.linspace(2.0, 3.5, 16) * DX
+    batch = jax.jit(jax.vmap(f))(horizons)
+    single = jnp.array([f(horizons[i]) for i in (0, 7, 15)])
+    np.testing.assert_allclose(batch[jnp.array([0, 7, 15])], single, rtol=1e-9)
+
+
+def test_new_numbers_do_not_recompile(scenes):
+    # new values of the same dtype reuse the program (a weakly typed jnp.asarray(1.5e11) would
+    # compile once more: JAX keys programs on weak types)
+    scene = scenes["bond"]
+    solver = gpd.solvers.solve_static
+    solver(scene, rtol=1e-8)
+    before = solver._cached._cache_size()
+    for E in (150e9, 250e9):
+        solver(with_param(scene, "E", jnp.asarray(E, dtype=float)), rtol=1e-8)
+    solver(with_param(scene, "horizon", jnp.asarray(3.1 * DX, dtype=float)), rtol=1e-8)
+    assert solver._cached._cache_size() == before
