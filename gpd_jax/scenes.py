@@ -6,6 +6,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from . import geometry, materials, neighbours
+from ._checks import choice
 from .scene import Dirichlet, Ghost, Scene, Traction
 
 #: the reference problem (DESIGN.md §5), SI units
@@ -44,9 +45,7 @@ def plate_with_hole(
     stress). Sets: "top", "bottom", "clamp", "hole", "left", "right", "free" (left ∪ right),
     "plate".
     """
-    choice_model = materials.MODELS
-    if model not in choice_model:
-        raise ValueError(f"unknown model {model!r}; allowed: {', '.join(map(repr, choice_model))}")
+    choice("model", model, tuple(materials.MODELS))
     delta = m * dx
     horizon_max = delta if horizon_max is None else horizon_max
     particles, sets = geometry.plate_with_hole(side, radius, dx, thickness=thickness, clamp_layer=np.ceil(horizon_max / dx) * dx)
@@ -54,8 +53,7 @@ def plate_with_hole(
     bonds = neighbours.build(particles, horizon_max)
     nu = 1.0 / 3.0 if nu is None else nu
     clamp = ("rigid" if model == "lps" else "mirror") if clamp is None else clamp
-    if clamp not in ("mirror", "rigid"):
-        raise ValueError(f"unknown clamp {clamp!r}; allowed: 'mirror', 'rigid'")
+    choice("clamp", clamp, ("mirror", "rigid"))
     x = np.asarray(particles.x)
     ghosts, dirichlet = [], [Dirichlet(sets["clamp"])]
     if clamp == "mirror":

@@ -64,3 +64,11 @@ def test_cli_help_and_bad_arguments(capsys):
         cli.main(["plate-hole", "--model", "elastic"])
     with pytest.raises(SystemExit):
         cli.main(["plate-hole", "--method", "verlet"])
+
+
+@pytest.mark.parametrize(("kwargs", "match"), [(dict(model="elastic"), "unknown model 'elastic'"), (dict(clamp="soft"), "unknown clamp 'soft'")])
+def test_plate_scene_bad_names(kwargs, match):
+    from gpd_jax import scenes
+
+    with pytest.raises(ValueError, match=match):
+        scenes.plate_with_hole(dx=1e-3, **kwargs)
