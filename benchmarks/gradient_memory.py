@@ -16,7 +16,6 @@ import time
 
 import equinox as eqx
 import jax
-import numpy as np
 
 
 def measure(fn, x):
@@ -45,19 +44,14 @@ def main():
         rows.append(dict(case="static, default plate", kind=kind, steps=None, peak_MiB=mb, time_s=s))
         print(f"static plate  {kind:8s}  peak {mb:9.1f} MiB  time {s:7.3f} s", flush=True)
 
-    dx = 0.125
-    p = gpd.grid([-3 * dx, 0], [2.0, 0.5], dx, thickness=0.01)
-    nl = gpd.neighbours.build(p, 3 * dx)
-    clamp = np.flatnonzero(np.asarray(p.x[:, 0]) < 0)
-    tip = np.flatnonzero(np.asarray(p.x[:, 0]) > 2.0 - dx)
-    beam = gpd.Scene(p, nl, gpd.BondBased(E=1e9, density=1000.0, thickness=0.01), 3 * dx,
-                     dirichlet=[gpd.Dirichlet(clamp)], loads=[gpd.BodyForce(tip, np.array([0.0, -1e5]))])
+    beam = gpd.scenes.cantilever(tip_load=[0.0, -1e5])
+    tip = beam.sets["tip"]
     dt = 0.5 * float(gpd.stable_time_step(beam))
     for steps in args.steps:
         g = lambda E, n=steps: gpd.solvers.solve_verlet(eqx.tree_at(lambda s: s.material.E, beam, E), dt, n).u[tip, 1].mean()
         for kind, fn in (("forward", g), ("gradient", jax.grad(g))):
             mb, s = measure(fn, beam.material.E)
-            rows.append(dict(case=f"verlet, {p.n} particles", kind=kind, steps=steps, peak_MiB=mb, time_s=s))
+            rows.append(dict(case=f"verlet, {beam.particles.n} particles", kind=kind, steps=steps, peak_MiB=mb, time_s=s))
             print(f"verlet {steps:6d}  {kind:8s}  peak {mb:9.1f} MiB  time {s:7.3f} s", flush=True)
     out = pathlib.Path(__file__).parent / "results" / "gradient_memory.json"
     out.write_text(json.dumps(rows, indent=2))

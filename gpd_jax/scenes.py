@@ -1,4 +1,4 @@
-"""Ready-made scenes: the reference problem of DESIGN.md §5."""
+"""Ready-made scenes: the reference problem of DESIGN.md §5 and a small cantilever."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ from scipy.spatial import cKDTree
 
 from . import geometry, materials, neighbours
 from ._checks import choice
-from .scene import Dirichlet, Ghost, Scene, Traction
+from .scene import BodyForce, Dirichlet, Ghost, Scene, Traction
 
 #: the reference problem (DESIGN.md §5), SI units
 PLATE = dict(side=0.05, radius=0.005, thickness=1e-3, E=200e9, density=7850.0, load=5000.0)
@@ -72,3 +72,18 @@ def plate_with_hole(
         sets=sets,
         kernel=kernel,
     )
+
+
+def cantilever(length: float = 2.0, height: float = 0.5, dx: float = 0.125, *, m: float = 3.0, E: float = 1e9,
+               density: float = 1000.0, thickness: float = 0.01, tip_load=None) -> Scene:
+    """A plane-stress bond-based cantilever [0, length] × [0, height] [m] on a grid of spacing
+    ``dx``, clamped through a layer m·dx thick at x < 0 (u = 0). ``tip_load`` is an optional body
+    force density [N/m^3] ((2,) vector) on the last column of particles. Sets: "clamp", "tip"."""
+    layer = np.ceil(m) * dx
+    particles = geometry.grid([-layer, 0.0], [length, height], dx, thickness=thickness)
+    x = np.asarray(particles.x)
+    sets = {"clamp": np.flatnonzero(x[:, 0] < 0), "tip": np.flatnonzero(x[:, 0] > length - dx)}
+    loads = [] if tip_load is None else [BodyForce(sets["tip"], np.asarray(tip_load, float))]
+    material = materials.BondBased(E=E, density=density, thickness=thickness)
+    return Scene(particles, neighbours.build(particles, m * dx), material, m * dx,
+                 dirichlet=[Dirichlet(sets["clamp"])], loads=loads, sets=sets)

@@ -92,13 +92,8 @@ def test_taylor_remainder_is_second_order(scenes, name):
 
 
 def test_verlet_gradient_matches_central_differences():
-    dx = 0.125
-    p = gpd.grid([-3 * dx, 0], [2.0, 0.5], dx, thickness=0.01)
-    nl = gpd.neighbours.build(p, 3 * dx)
-    clamp = np.flatnonzero(np.asarray(p.x[:, 0]) < 0)
-    tip = np.flatnonzero(np.asarray(p.x[:, 0]) > 2.0 - dx)
-    scene = gpd.Scene(p, nl, gpd.BondBased(E=1e9, density=1000.0, thickness=0.01), 3 * dx,
-                      dirichlet=[gpd.Dirichlet(clamp)], loads=[gpd.BodyForce(tip, np.array([0.0, -1e5]))])
+    scene = gpd.scenes.cantilever(tip_load=[0.0, -1e5])
+    tip = scene.sets["tip"]
     dt = 0.5 * float(gpd.stable_time_step(scene))
     f = lambda E: gpd.solve(eqx.tree_at(lambda s: s.material.E, scene, E), "verlet", steps=2000, dt=dt).u[tip, 1].mean()
     E = scene.material.E

@@ -66,12 +66,8 @@ def test_relaxation_not_converged_is_reported(plate):
 
 
 def _vibration_scene(n=6, length=4.0):
-    """A cantilever of height 0.5 and ``length``, clamped over a layer δ thick at x < 0."""
-    dx = 0.5 / n
-    p = gpd.grid([-3 * dx, 0], [length, 0.5], dx, thickness=0.01)
-    nl = gpd.neighbours.build(p, 3 * dx)
-    clamp = np.flatnonzero(np.asarray(p.x[:, 0]) < 0)
-    return gpd.Scene(p, nl, M.BondBased(E=1e9, density=1000.0, thickness=0.01), 3 * dx, dirichlet=[gpd.Dirichlet(clamp)])
+    """A cantilever of height 0.5 and ``length`` with n particles across."""
+    return gpd.scenes.cantilever(length, 0.5, 0.5 / n)
 
 
 def test_verlet_free_vibration_energy_and_period():
