@@ -18,7 +18,7 @@ from .operators import (
     sph_correction,
     sph_deformation_gradient,
 )
-from .scene import BodyForce, Dirichlet, Ghost, Scene, Traction
+from .scene import BodyForce, Dirichlet, Force, Ghost, Scene, Traction
 from .solvers import Solution, solve, stable_time_step
 
 __version__ = "0.1.0"

@@ -19,6 +19,7 @@ PARAMETERS = {
     "E": lambda s: s.material.E,
     "nu": lambda s: s.material.nu,
     "density": lambda s: s.material.density,
+    "thickness": lambda s: s.material.thickness,
     "horizon": lambda s: s.horizon,
 }
 
@@ -54,13 +55,66 @@ def _to_bounded(z, kind, low, high):
     return jnp.exp(z) if kind == "log" else low + (high - low) * jax.nn.sigmoid(z)
 
 
+def _weight(scene: Scene, target, mask):
+    target = jnp.asarray(target)
+    if target.shape != scene.prescribed.shape:
+        raise ValueError(f"target must have shape {scene.prescribed.shape} (N, d); got {target.shape}")
+    n = target.shape[0]
+    if mask is None:
+        return target, jnp.asarray(~np.asarray(scene.fixed).any(axis=1))
+    mask = np.asarray(mask)
+    if mask.ndim != 1 or mask.size == 0 or mask.min() < 0 or mask.max() >= n:
+        raise ValueError(f"mask must be a non-empty 1-D array of particle indices in [0, {n - 1}]; got shape {mask.shape}")
+    return target, jnp.asarray(np.isin(np.arange(n), mask))
+
+
+@eqx.filter_jit
+def _misfit(scene: Scene, values: dict, target, weight, rtol):
+    for n, v in values.items():
+        scene = eqx.tree_at(PARAMETERS[n], scene, v)
+    u = solve_static(scene, rtol=rtol).u
+    norm = jnp.sum(jnp.where(weight[:, None], target, 0.0) ** 2)
+    return jnp.sum(jnp.where(weight[:, None], u - target, 0.0) ** 2) / norm
+
+
+def misfit(scene: Scene, target, values: dict, *, mask=None, rtol: float = 1e-10):
+    """The calibration loss Σ_mask |u(θ) − target|² / Σ_mask |target|² of the static solution
+    u(θ) of ``scene`` with the parameters ``values`` (name -> value, SI units) substituted.
+    Differentiable, and batched by ``jax.vmap`` over the values (one compiled solve for a
+    whole batch of horizons, say)."""
+    for name in values:
+        choice("values", name, tuple(PARAMETERS))
+    target, weight = _weight(scene, target, mask)
+    return _misfit(scene, dict(values), target, weight, rtol)
+
+
+@eqx.filter_jit
+def _batched_misfit(scene, values, target, weight, rtol):
+    return jax.vmap(lambda v: _misfit(scene, v, target, weight, rtol))(values)
+
+
+def batched_misfit(scene: Scene, target, values: dict, *, mask=None, rtol: float = 1e-10):
+    """:func:`misfit` for a batch of parameter values (name -> array of B values; scalars are
+    shared by the whole batch) in one compiled, ``jax.vmap``-ed solve: returns (B,) misfits.
+    The neighbour list is the scene's; no bond is rebuilt."""
+    for name in values:
+        choice("values", name, tuple(PARAMETERS))
+    target, weight = _weight(scene, target, mask)
+    sizes = {jnp.size(v) for v in values.values() if jnp.ndim(v) == 1}
+    if len(sizes) != 1 or any(jnp.ndim(v) > 1 for v in values.values()):
+        raise ValueError(f"values must hold 1-D arrays of one common length (and scalars); got shapes {[jnp.shape(v) for v in values.values()]}")
+    (b,) = sizes
+    batch = {n: jnp.broadcast_to(jnp.asarray(v, float), (b,)) for n, v in values.items()}
+    return _batched_misfit(scene, batch, target, weight, rtol)
+
+
 def calibrate(scene: Scene, target, params=("E", "nu"), *, start: dict | None = None, mask=None,
               optimiser: str = "lbfgs", steps: int = 100, learning_rate: float = 0.05, gtol: float = 1e-10,
               rtol: float = 1e-10) -> CalibrationResult:
     """Fit ``params`` (names of :data:`PARAMETERS`) so that the static solution matches
     ``target`` displacements (N, d) [m] on the particles ``mask`` (default: all free ones).
 
-    Loss: Σ |u − target|² / Σ |target|² over the mask. Parameters are optimised in unbounded
+    Loss: :func:`misfit`. Parameters are optimised in unbounded
     coordinates (log for positive ones, a sigmoid for bounded ones, see ``_bounds``), with
     optax ``"lbfgs"`` (zoom line search) or ``"adam"``, from ``start`` (default: the scene's
     values), for at most ``steps`` steps or until the gradient norm is below ``gtol``. Each
@@ -69,45 +123,36 @@ def calibrate(scene: Scene, target, params=("E", "nu"), *, start: dict | None = 
     for name in params:
         choice("params", name, tuple(PARAMETERS))
     choice("optimiser", optimiser, ("lbfgs", "adam"))
-    target = jnp.asarray(target)
-    if target.shape != scene.prescribed.shape:
-        raise ValueError(f"target must have shape {scene.prescribed.shape} (N, d); got {target.shape}")
-    weight = jnp.asarray(~np.asarray(scene.fixed).any(axis=1) if mask is None else np.isin(np.arange(target.shape[0]), mask))
+    target, weight = _weight(scene, target, mask)
     bounds = {n: _bounds(scene, n) for n in params}
     start = {n: (start or {}).get(n, PARAMETERS[n](scene)) for n in params}
     z0 = {n: _to_unbounded(jnp.asarray(start[n], float), *bounds[n]) for n in params}
-    norm = jnp.sum(jnp.where(weight[:, None], target, 0.0) ** 2)
+
+    opt = optax.lbfgs() if optimiser == "lbfgs" else optax.adam(learning_rate)
 
     @eqx.filter_jit
-    def loss(z, scene):
-        s = scene
-        for n in params:
-            s = eqx.tree_at(PARAMETERS[n], s, _to_bounded(z[n], *bounds[n]))
-        u = solve_static(s, rtol=rtol).u
-        return jnp.sum(jnp.where(weight[:, None], u - target, 0.0) ** 2) / norm
+    def step(z, state, scene, target, weight):
+        # one compiled optimiser step: L-BFGS's zoom line search calls the loss inside a
+        # while_loop, which would otherwise be traced and compiled again at every step
+        def fun(z):
+            return _misfit(scene, {n: _to_bounded(z[n], *bounds[n]) for n in params}, target, weight, rtol)
 
-    fun = lambda z: loss(z, scene)
-    z = z0
-    history, grads = [], []
-    if optimiser == "lbfgs":
-        opt = optax.lbfgs()
-        value_and_grad = optax.value_and_grad_from_state(fun)
-    else:
-        opt = optax.adam(learning_rate)
-        value_and_grad = jax.value_and_grad(fun)
-    state = opt.init(z)
-    for _ in range(steps):
         if optimiser == "lbfgs":
-            value, g = value_and_grad(z, state=state)
+            value, g = optax.value_and_grad_from_state(fun)(z, state=state)
             updates, state = opt.update(g, state, z, value=value, grad=g, value_fn=fun)
         else:
-            value, g = value_and_grad(z)
+            value, g = jax.value_and_grad(fun)(z)
             updates, state = opt.update(g, state, z)
-        gn = float(optax.tree.norm(g)) if hasattr(optax, "tree") else float(optax.global_norm(g))
+        return optax.apply_updates(z, updates), state, value, optax.tree.norm(g)
+
+    z, state = z0, opt.init(z0)
+    history, grads = [], []
+    for _ in range(steps):
+        z_new, state, value, gn = step(z, state, scene, target, weight)
         history.append(float(value))
-        grads.append(gn)
-        if gn < gtol:
+        grads.append(float(gn))
+        if grads[-1] < gtol:
             break
-        z = optax.apply_updates(z, updates)
+        z = z_new
     values = {n: float(_to_bounded(z[n], *bounds[n])) for n in params}
     return CalibrationResult(values=values, loss=history, grad_norm=grads, steps=len(history))

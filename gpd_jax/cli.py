@@ -43,6 +43,36 @@ def _plate_hole(args) -> int:
     return 0 if q["converged"] else 2
 
 
+def _calibrate(args) -> int:
+    import jax
+
+    jax.config.update("jax_enable_x64", True)
+    import matplotlib
+
+    matplotlib.use("Agg")
+    from . import plot, study
+
+    params = tuple(args.params.split(","))
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    r = study.calibrate_plate(dx=args.dx, m=args.m, model=args.model, nu=args.nu, params=params, region=args.region,
+                              steps=args.steps, optimiser=args.optimiser)
+    print(f"{'parameter':<10}{'start':>14}{'fitted':>14}{'truth':>14}{'error':>10}")
+    for n in params:
+        err = f"{100 * r['relative_error'][n]:9.3f}%" if n in r["relative_error"] else ""
+        print(f"{n:<10}{r['start'][n]:>14.6g}{r['fitted'][n]:>14.6g}{r['truth'][n]:>14.6g}{err:>10}")
+    print(f"{r['steps']} {args.optimiser} steps, misfit {r['loss'][0]:.3e} -> {r['loss'][-1]:.3e}, {r['time_s']:.1f} s")
+    if "horizon_study" in r:
+        h = r["horizon_study"]
+        print(f"horizon from δ = 2Δx: {h['fitted_from_start'] / args.dx:.4f} Δx (misfit {h['misfit_from_start']:.4e}); "
+              f"batched curve ({len(h['horizons'])} horizons) minimum {h['curve_argmin'] / args.dx:.4f} Δx (misfit {h['curve_min']:.4e}); "
+              f"fitted {h['fitted'] / args.dx:.4f} Δx (misfit {h['fitted_misfit']:.4e})")
+    (out / "calibration.json").write_text(json.dumps(r, indent=2))
+    plot.loss_curve(r["loss"], r["grad_norm"], title=f"calibration of {', '.join(params)} to FEM").savefig(out / "loss.png", dpi=120)
+    print(f"wrote {out / 'calibration.json'}, {out / 'loss.png'}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="gpd-jax", description="General Particle Dynamics: differentiable nonlocal mechanics on JAX.")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
@@ -55,6 +85,18 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default="results", help="output folder (default ./results)")
     p.add_argument("--float32", action="store_true", help="compute in float32 (default float64)")
     p.set_defaults(run=_plate_hole)
+    c = sub.add_parser("calibrate", help="fit E, ν (and the horizon) of the plate with a hole to the FEM field (issue 4)")
+    c.add_argument("--dx", type=float, default=5e-4, help="particle spacing [m] (default 5e-4)")
+    c.add_argument("--m", type=float, default=3.0, help="horizon ratio δ/Δx of the scene (default 3)")
+    c.add_argument("--model", choices=("bond", "lps", "correspondence"), default="lps")
+    c.add_argument("--nu", type=float, default=0.3, help="Poisson ratio of the FEM truth (default 0.3)")
+    c.add_argument("--params", default="E,nu", help="comma-separated parameters to fit, of E, nu, horizon (default E,nu)")
+    c.add_argument("--region", choices=("interior", "plate"), default="interior",
+                   help="particles in the misfit: the plate away from its edges by δ (default), or all of it")
+    c.add_argument("--optimiser", choices=("lbfgs", "adam"), default="lbfgs")
+    c.add_argument("--steps", type=int, default=100, help="at most this many optimiser steps (default 100)")
+    c.add_argument("--out", default="results", help="output folder (default ./results)")
+    c.set_defaults(run=_calibrate)
     return parser
 
 

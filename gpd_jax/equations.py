@@ -30,7 +30,7 @@ def continuity_kernel(scene: Scene) -> Float[Array, "N K d"]:
     exactly, Eq. 25) and exact for linear velocity fields wherever m_i = m_j."""
     bonds = scene.bonds
     grad = operators.kernel_gradient(scene.sph_kernel, bonds, scene.horizon, dim=scene.dim)
-    m = -operators.sph_correction(grad, bonds, scene.particles.volume)
+    m = -operators.sph_correction(grad, bonds, scene.volume)
     inv = scene.dim / jnp.trace(m, axis1=-2, axis2=-1)
     return -grad * (0.5 * (inv[:, None] + bonds.neighbour(inv)))[..., None]
 
@@ -41,13 +41,13 @@ def density_rate(v, rho, scene: Scene, omega=None) -> Float[Array, " N"]:
     bonds = scene.bonds
     omega = continuity_kernel(scene) if omega is None else omega
     G = 0.25 * (rho[:, None] + bonds.neighbour(rho))[..., None] * (v[:, None] + bonds.neighbour(v))
-    return -operators.nonlocal_divergence(G, omega, bonds, scene.particles.volume)
+    return -operators.nonlocal_divergence(G, omega, bonds, scene.volume)
 
 
 def rhs(state: State, scene: Scene, data=None) -> State:
     """Time derivatives (du/dt, dv/dt, dρ/dt) of Eq. 85 in the reference configuration:
     ρ0 dv/dt = f_int + b on free components, 0 where the displacement is prescribed."""
-    f = internal_force(state.u, scene, data) + scene.body_force
+    f = internal_force(state.u, scene, data) + scene.external_force()
     a = jnp.where(scene.fixed, 0.0, f / scene.material.density)
     v = jnp.where(scene.fixed, 0.0, state.v)
     drho = density_rate(state.v, state.rho, scene) if scene.continuity else None

@@ -54,8 +54,9 @@ class Material(eqx.Module):
         E: Young's modulus [Pa].
         nu: Poisson's ratio [-].
         density: mass density ρ [kg/m^3].
-        thickness: plate thickness t [m] (2-D only; volumes already include it, it enters the
-            bond-based micromodulus).
+        thickness: plate thickness t [m] (2-D only): the bond-based micromodulus has 1/t and
+            the scene's volumes (:attr:`Scene.volume`) scale with t, so the internal force
+            density does not depend on it; forces and masses do.
         plane: "plane_stress", "plane_strain" or "3d" (static).
     """
 
@@ -193,7 +194,7 @@ class BondBased(Material):
 
     def _energy_factor(self, k, scene: Scene):
         bonds = scene.bonds
-        vj = bonds.neighbour(scene.particles.volume)
+        vj = bonds.neighbour(scene.volume)
         c_aaaa = elasticity_tensor(self.E, self.nu, self.plane, self.dim)[0, 0, 0, 0]
         # W_i^a = ¼ Σ_j k_ij ξ_a⁴ V_j for ε_aa = 1;  continuum W_a = ½ C_aaaa
         w_pd = 0.25 * bonds.sum((k * vj)[..., None] * bonds.xi**4)
@@ -208,7 +209,7 @@ class BondBased(Material):
         k = self.bond_data(scene) if data is None else data
         bonds = scene.bonds
         eta = bonds.difference(u)
-        proj = jnp.sum(bonds.xi * eta, -1) * k * bonds.neighbour(scene.particles.volume)
+        proj = jnp.sum(bonds.xi * eta, -1) * k * bonds.neighbour(scene.volume)
         return bonds.sum(proj[..., None] * bonds.xi)
 
     def bond_stiffness(self, scene: Scene, data):
@@ -244,7 +245,7 @@ class StateBased(Material):
     def bond_data(self, scene: Scene):
         self.check_scene(scene)
         bonds = scene.bonds
-        w = scene.influence() * bonds.neighbour(scene.particles.volume)  # ω V_j
+        w = scene.influence() * bonds.neighbour(scene.volume)  # ω V_j
         m = bonds.sum(w * bonds.length**2)
         if scene.has_ghosts:  # a ghost's neighbourhood is its source's, mirrored
             m = m[scene.ghost_source]
@@ -274,7 +275,7 @@ class StateBased(Material):
         q = bonds.sum(w * f * ed * r)  # Σ ω f e^d |ξ| V (zero when f = 1)
         t = ((d * kappa * theta / m - alpha * q / m**2)[:, None] * r + (alpha / m)[:, None] * f * ed) * scene.influence()
         t = jnp.where(bonds.mask, t, 0.0)
-        vj = bonds.neighbour(scene.particles.volume)
+        vj = bonds.neighbour(scene.volume)
         return bonds.sum(((t + bonds.reverse(t)) * vj / r)[..., None] * bonds.xi)
 
     def bond_stiffness(self, scene: Scene, data):
@@ -334,7 +335,7 @@ class Correspondence(Material):
         self.check_scene(scene)
         bonds = scene.bonds
         w = scene.influence()
-        K = operators.shape_tensor(w, bonds, scene.particles.volume)
+        K = operators.shape_tensor(w, bonds, scene.volume)
         c = micromodulus(self.E, self.thickness, scene.horizon, self.plane, scene.kernel)
         return w, jnp.linalg.inv(K), c
 
@@ -351,7 +352,7 @@ class Correspondence(Material):
 
     def force_density(self, u, scene: Scene, data=None):
         w, Kinv, c = self.bond_data(scene) if data is None else data
-        bonds, vol = scene.bonds, scene.particles.volume
+        bonds, vol = scene.bonds, scene.volume
         wv = w * bonds.neighbour(vol)
         eta = bonds.difference(u)
         H = jnp.einsum("nk,nka,nkb->nab", wv, eta, bonds.xi) @ Kinv  # F − I (Eq. 50)

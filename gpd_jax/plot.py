@@ -44,3 +44,19 @@ def convergence(horizons, errors, *, labels, title="Error against FEM as the hor
     ax.legend()
     ax.set_title(title)
     return fig
+
+
+def loss_curve(loss, grad_norm=None, *, title="Calibration"):
+    """Misfit (and gradient norm, on a second axis) against optimiser step, log scale."""
+    fig, ax = plt.subplots(figsize=(6, 4.5), constrained_layout=True)
+    steps = np.arange(len(loss))
+    ax.semilogy(steps, loss, "o-", color="C0", label="misfit")
+    ax.set_xlabel("optimiser step")
+    ax.set_ylabel("misfit Σ|u − u_ref|² / Σ|u_ref|²", color="C0")
+    if grad_norm is not None:
+        ax2 = ax.twinx()
+        ax2.semilogy(steps, grad_norm, "s--", color="C1", label="gradient norm")
+        ax2.set_ylabel("gradient norm", color="C1")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.set_title(title)
+    return fig

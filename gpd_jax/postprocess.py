@@ -14,7 +14,7 @@ from .scene import Scene
 def strain(u, scene: Scene) -> Float[Array, "N d d"]:
     """Small strain ε = sym(F) − I with F the PD deformation gradient of Eq. 50 (the scene's
     influence function, partial volumes included)."""
-    F = operators.deformation_gradient(u, scene.influence(), scene.bonds, scene.particles.volume)
+    F = operators.deformation_gradient(u, scene.influence(), scene.bonds, scene.volume)
     return 0.5 * (F + jnp.swapaxes(F, -1, -2)) - jnp.eye(scene.dim)
 
 

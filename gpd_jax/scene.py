@@ -64,6 +64,16 @@ class Traction(eqx.Module):
     area: float
 
 
+class Force(eqx.Module):
+    """A total force ``force`` [N] ((d,) vector) spread as a uniform body force density over
+    the particles ``indices``: b = force / Σ_layer V_i. In 2-D the volumes scale with the
+    material's thickness, so the same force on a thinner plate is a larger stress (∂u/∂t = −u/t
+    in plane stress), unlike a :class:`Traction` [Pa], whose effect does not depend on t."""
+
+    indices: Int[Array, " n"]
+    force: Float[Array, " d"]
+
+
 class Scene(eqx.Module):
     """A GPD problem. Float leaves (``horizon``, the material's E, ν, density, thickness,
     ``prescribed``, ``body_force``) can be swapped with ``eqx.tree_at`` and differentiated;
@@ -82,6 +92,10 @@ class Scene(eqx.Module):
         ghost_source, ghost_scale: (N,) ghost particles take u_i = scale_i u_source(i);
             every other particle is its own source with scale 1.
         body_force: (N, d) external body force density b [N/m^3], tractions included.
+        force: (N, d) each particle's share [N] of the :class:`Force` loads (V_i / Σ_layer V);
+            :meth:`external_force` turns it into a density with the current volumes.
+        reference_thickness: the material's thickness [m] when the scene was built (2-D; None
+            otherwise): the particle volumes include it, :attr:`volume` rescales them.
         sets: named particle index sets.
         continuity: evolve the density with the nonlocal continuity equation (Eq. 78/85).
     """
@@ -93,6 +107,7 @@ class Scene(eqx.Module):
     fixed: Bool[Array, "N d"]
     prescribed: Float[Array, "N d"]
     body_force: Float[Array, "N d"]
+    force: Float[Array, "N d"]
     ghost_source: Int[Array, " N"]
     ghost_scale: Float[Array, " N"]
     sets: dict
@@ -100,6 +115,7 @@ class Scene(eqx.Module):
     sph_kernel: Kernel = eqx.field(default=kernels.cubic_spline)
     continuity: bool = eqx.field(static=True, default=False)
     has_ghosts: bool = eqx.field(static=True, default=False)
+    reference_thickness: float | None = eqx.field(static=True, default=None)
 
     def __init__(
         self,
@@ -144,7 +160,7 @@ class Scene(eqx.Module):
                 raise ValueError(f"ghosts[{k}].sources must be free particles, not prescribed or ghost ones")
             source[idx], scale[idx] = src, g.scale
             fixed[idx] = True
-        body = np.zeros((n, d))
+        body, force = np.zeros((n, d)), np.zeros((n, d))
         vol = np.asarray(particles.volume)
         for k, load in enumerate(loads):
             idx = _indices(f"loads[{k}].indices", load.indices, n)
@@ -155,17 +171,29 @@ class Scene(eqx.Module):
             elif isinstance(load, BodyForce):
                 finite_array(f"loads[{k}].density", load.density)
                 density = np.asarray(load.density, float)
+            elif isinstance(load, Force):
+                finite_array(f"loads[{k}].force", load.force)
+                density = np.asarray(load.force, float)
+                if density.shape == (d,):
+                    np.add.at(force, idx, density * (vol[idx] / vol[idx].sum())[:, None])
+                    continue
             else:
-                raise TypeError(f"loads[{k}] must be a BodyForce or a Traction; got {type(load).__name__}")
+                raise TypeError(f"loads[{k}] must be a BodyForce, a Traction or a Force; got {type(load).__name__}")
             if density.shape != (d,):
                 raise ValueError(f"loads[{k}] must be a vector of shape ({d},); got shape {density.shape}")
             np.add.at(body, idx, density)
-        if np.any(fixed & (body != 0)):
-            i = int(np.argwhere(fixed & (body != 0))[0, 0])
+        loaded = (body != 0) | (force != 0)
+        if np.any(fixed & loaded):
+            i = int(np.argwhere(fixed & loaded)[0, 0])
             raise ValueError(f"loads act on prescribed displacement components (e.g. particle {i}); a load there has no effect")
         self.fixed = jnp.asarray(fixed)
         self.prescribed = jnp.asarray(prescribed, dtype)
         self.body_force = jnp.asarray(body, dtype)
+        self.force = jnp.asarray(force, dtype)
+        if d == 2:
+            if not is_concrete(material.thickness):
+                raise ValueError("material.thickness must be a concrete number when a 2-D Scene is built")
+            self.reference_thickness = float(material.thickness)
         self.ghost_source = jnp.asarray(source, jnp.int32)
         self.ghost_scale = jnp.asarray(scale, dtype)
         self.has_ghosts = bool(len(ghosts))
@@ -189,6 +217,18 @@ class Scene(eqx.Module):
     @property
     def dim(self) -> int:
         return self.particles.dim
+
+    @property
+    def volume(self) -> Float[Array, " N"]:
+        """Particle volumes V_i [m^3]: in 2-D, area × the material's current thickness, so that
+        the thickness is a differentiable parameter like E (the internal force density does
+        not depend on it; forces, masses and energies do)."""
+        v = self.particles.volume
+        return v if self.reference_thickness is None else v * (self.material.thickness / self.reference_thickness)
+
+    def external_force(self) -> Float[Array, "N d"]:
+        """The external body force density b [N/m^3]: ``body_force`` + ``force`` / V."""
+        return self.body_force + self.force / self.volume[:, None]
 
     def constrain(self, u):
         """u with the Dirichlet values and the ghost copies imposed."""

@@ -7,7 +7,7 @@ from scipy.spatial import cKDTree
 
 from . import geometry, materials, neighbours
 from ._checks import choice
-from .scene import BodyForce, Dirichlet, Ghost, Scene, Traction
+from .scene import BodyForce, Dirichlet, Force, Ghost, Scene
 
 #: the reference problem (DESIGN.md §5), SI units
 PLATE = dict(side=0.05, radius=0.005, thickness=1e-3, E=200e9, density=7850.0, load=5000.0)
@@ -68,7 +68,7 @@ def plate_with_hole(
         delta,
         dirichlet=dirichlet,
         ghosts=ghosts,
-        loads=[Traction(sets["top"], np.array([0.0, load / (side * thickness)]), side * thickness)],
+        loads=[Force(sets["top"], np.array([0.0, load]))],
         sets=sets,
         kernel=kernel,
     )

@@ -9,8 +9,10 @@ import jax
 import numpy as np
 
 from . import fem, postprocess, scenes
+from ._checks import choice
 from .scene import Scene
 from .solvers import Solution, solve
+
 
 def probe_points(side, radius) -> dict:
     """The probe points of DESIGN.md §5 [m]."""
@@ -108,3 +110,61 @@ def table(q: dict) -> str:
                 f"residual {q['residual']:.2e}, converged {q['converged']}")
     rows.append(f"wall time: setup {q['time_setup_s']:.2f} s, compile {q['time_compile_s']:.2f} s, solve {q['time_solve_s']:.2f} s")
     return "\n".join(rows)
+
+
+def plate_target(scene: Scene, reference: fem.FEMSolution, *, side=0.05, radius=0.005):
+    """The FEM displacement at the particle positions (0 on the clamp layer) and two masks of
+    particle indices: "plate" (every plate particle) and "interior" (the plate away from its
+    edges and the hole by one horizon, where the nonlocal solution has no surface effect)."""
+    plate = np.asarray(scene.sets["plate"])
+    x = np.asarray(scene.particles.x)
+    target = np.zeros_like(x)
+    target[plate] = reference.displacement_at(x[plate])
+    delta, xp = float(scene.horizon), x[plate]
+    edge = (np.abs(xp).max(axis=1) > side / 2 - delta) | (np.hypot(xp[:, 0], xp[:, 1]) < radius + delta)
+    return target, {"plate": plate, "interior": plate[~edge]}
+
+
+def calibrate_plate(dx=5e-4, m=3.0, model="lps", nu=0.3, *, params=("E", "nu"), start=None, region="interior",
+                    horizon_max=None, horizons=16, optimiser="lbfgs", steps=100, fem_reference=None) -> dict:
+    """Fit ``params`` of the plate with a hole to the converged FEM field (E = 200 GPa and the
+    given ν), from ``start`` (default E = 120 GPa, ν = 0.2, δ = 2Δx), on the particles of
+    ``region`` ("interior" or "plate", :func:`plate_target`). With "horizon" among the
+    parameters, the misfit is also evaluated on ``horizons`` horizons in [1.1Δx, horizon_max]
+    in one batched (``jax.vmap``) solve at the fitted E and ν, so that the fitted optimum can be
+    checked against the curve. Returns a JSON-ready dict (SI units)."""
+    from .calibrate import batched_misfit, calibrate
+
+    choice("region", region, ("interior", "plate"))
+    start = {"E": 120e9, "nu": 0.2, "horizon": 2 * dx, **(start or {})}
+    if "horizon" in params and horizon_max is None:
+        horizon_max = (m + 1.5) * dx
+    scene = scenes.plate_with_hole(dx, m, model, nu=nu, horizon_max=horizon_max)
+    truth = {"E": float(scene.material.E), "nu": nu, "horizon": m * dx}
+    ref = fem_reference or fem.plate_with_hole_fem(E=truth["E"], nu=nu)
+    target, masks = plate_target(scene, ref)
+    t0 = time.perf_counter()
+    r = calibrate(scene, target, params, start={n: start[n] for n in params}, mask=masks[region], optimiser=optimiser,
+                  steps=steps, gtol=1e-9)
+    out = {"model": model, "dx": dx, "m": m, "region": region, "particles_fitted": int(masks[region].size),
+           "optimiser": optimiser, "params": list(params), "truth": {n: truth[n] for n in params},
+           "start": {n: start[n] for n in params}, "fitted": r.values, "steps": r.steps,
+           "time_s": time.perf_counter() - t0, "loss": r.loss, "grad_norm": r.grad_norm}
+    out["relative_error"] = {n: r.values[n] / truth[n] - 1 for n in params if n != "horizon"}
+    if "horizon" in params:  # the misfit in δ at the fitted E, ν, batched over a grid of horizons
+        at = {n: r.values[n] for n in params if n != "horizon"}
+        grid = np.linspace(1.1 * dx, scene.bonds.radius - 0.5 * dx, horizons)
+        curve = np.asarray(batched_misfit(scene, target, {**at, "horizon": grid}, mask=masks[region]))
+        k = int(np.argmin(curve))
+        study = {"horizons": grid.tolist(), "misfit": curve.tolist(), "curve_argmin": float(grid[k]),
+                 "curve_min": float(curve[k]), "fitted_from_start": r.values["horizon"], "misfit_from_start": r.loss[-1]}
+        if curve[k] < r.loss[-1]:  # a local minimum (bonds entering the horizon): refine from the curve's best
+            r2 = calibrate(scene, target, params, start={**r.values, "horizon": grid[k]}, mask=masks[region],
+                           optimiser=optimiser, steps=steps, gtol=1e-9)
+            out.update(fitted=r2.values, refined_steps=r2.steps, loss_refined=r2.loss)
+            out["relative_error"] = {n: r2.values[n] / truth[n] - 1 for n in params if n != "horizon"}
+        study["fitted"], study["fitted_misfit"] = out["fitted"]["horizon"], (out.get("loss_refined") or r.loss)[-1]
+        study["bracket"] = [float(grid[max(k - 1, 0)]), float(grid[min(k + 1, horizons - 1)])]
+        out["horizon_study"] = study
+        out["time_s"] = time.perf_counter() - t0
+    return out

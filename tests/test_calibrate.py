@@ -1,10 +1,15 @@
 """Calibration recovers known parameters from synthetic data (the GPD solution itself)."""
 
+import json
+
+import equinox as eqx
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
 import gpd_jax as gpd
-from gpd_jax.calibrate import calibrate
+from gpd_jax.calibrate import batched_misfit, calibrate, misfit
+from gpd_jax.cli import main
 
 
 @pytest.fixture(scope="module")
@@ -29,12 +34,44 @@ def test_adam_decreases_the_misfit(lps_scene):
     assert abs(r.values["E"] / 200e9 - 1) < abs(150 / 200 - 1)
 
 
+def test_horizon_fit_agrees_with_the_batched_misfit_curve(lps_scene):
+    # the misfit in δ has local minima where bonds enter the horizon (|ξ|/Δx = √5, √8, ...):
+    # from δ = 2Δx L-BFGS stops at one (zero gradient, below its grid neighbours); started at the
+    # batched curve's minimum it recovers the true horizon
+    dx = lps_scene.particles.spacing
+    scene = gpd.scenes.plate_with_hole(dx=dx, model="lps", nu=0.3, horizon_max=3.5 * dx)
+    truth = jnp.asarray(2.58 * dx)  # between grid points, where no bond enters
+    target = gpd.solve(eqx.tree_at(lambda s: s.horizon, scene, truth), "static", rtol=1e-12).u
+    horizons = jnp.linspace(1.5 * dx, 3.5 * dx, 21)
+    curve = np.asarray(batched_misfit(scene, target, {"horizon": horizons}))
+    np.testing.assert_allclose(curve[[0, 10]], [misfit(scene, target, {"horizon": horizons[i]}) for i in (0, 10)], rtol=1e-8)
+    local = calibrate(scene, target, ("horizon",), start={"horizon": 2 * dx}, steps=30, gtol=1e-9)
+    k = int(np.searchsorted(np.asarray(horizons), local.values["horizon"]))
+    best = calibrate(scene, target, ("horizon",), start={"horizon": horizons[int(np.argmin(curve))]}, steps=30, gtol=1e-9)
+    print(f"\nfrom 2Δx: δ = {local.values['horizon'] / dx:.5f} Δx (misfit {local.loss[-1]:.3e}); "
+          f"from the curve's minimum: δ = {best.values['horizon'] / dx:.8f} Δx (misfit {best.loss[-1]:.1e})")
+    assert local.grad_norm[-1] < 1e-8 and local.loss[-1] < min(curve[k - 1], curve[k])
+    assert best.values["horizon"] == pytest.approx(float(truth), rel=1e-6)
+    assert best.loss[-1] <= curve.min()
+
+
+def test_cli_calibrates_lps_to_the_fem_field(tmp_path):
+    # target: the converged FEM field (E = 200 GPa, ν = 0.3) at Δx = 1.25 mm, where the LPS
+    # displacement differs from FEM by about 2 %: E and ν come back within that error
+    assert main(["calibrate", "--dx", "1.25e-3", "--steps", "40", "--out", str(tmp_path)]) == 0
+    r = json.loads((tmp_path / "calibration.json").read_text())
+    assert (tmp_path / "loss.png").stat().st_size > 0
+    assert abs(r["relative_error"]["E"]) < 0.01 and abs(r["relative_error"]["nu"]) < 0.015
+    assert r["steps"] <= 40 and r["loss"][-1] < 1e-3 * r["loss"][0]
+
+
 @pytest.mark.parametrize(
     ("kwargs", "match"),
     [
         (dict(params=("G",)), "unknown params 'G'"),
         (dict(optimiser="sgd"), "unknown optimiser 'sgd'"),
         (dict(target=np.zeros((3, 2))), r"target must have shape"),
+        (dict(mask=np.array([10**9])), r"mask must be a non-empty 1-D array of particle indices"),
     ],
 )
 def test_calibrate_bad_input(lps_scene, kwargs, match):

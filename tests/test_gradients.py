@@ -19,9 +19,10 @@ def scenes():
     return {"bond": bond, "lps": lps}
 
 
-PARAMS = {  # name -> (model, getter); the load is a scale on the body force
+PARAMS = {  # name -> (model, getter); the load is a scale on the top edge's total force
     "E": ("bond", lambda s: s.material.E),
     "nu": ("lps", lambda s: s.material.nu),
+    "thickness": ("lps", lambda s: s.material.thickness),
     "horizon": ("bond", lambda s: s.horizon),
     "load": ("bond", None),
 }
@@ -36,7 +37,7 @@ def outputs(scene, method, rtol):
 
 def with_param(scene, name, value):
     if name == "load":
-        return eqx.tree_at(lambda s: s.body_force, scene, value * scene.body_force)
+        return eqx.tree_at(lambda s: s.force, scene, value * scene.force)
     return eqx.tree_at(PARAMS[name][1], scene, value)
 
 
@@ -65,6 +66,17 @@ def test_gradients_match_central_differences(scenes, name, method, rtol, tol):
         print(f"  h = {h:.0e}: FD {float(fd[0]):.8e}, max relative difference {err:.2e}")
     assert float(abs(grad_top / jac[0] - 1)) < 1e-8
     assert best <= tol
+
+
+@pytest.mark.parametrize("model", ["bond", "lps"])
+def test_thickness_gradient_is_plane_stress_scaling(scenes, model):
+    # a total force on a plate of thickness t: u ∝ 1/t exactly in plane stress, so t ∂u/∂t = −u
+    scene = scenes[model]
+    t0 = scene.material.thickness
+    f = lambda t: gpd.solve(with_param(scene, "thickness", t), "static", rtol=1e-12).u
+    u, du = jax.jvp(f, (t0,), (t0,))
+    np.testing.assert_allclose(du, -u, rtol=1e-7, atol=1e-9 * float(jnp.abs(u).max()))
+    np.testing.assert_allclose(f(2 * t0), 0.5 * u, rtol=1e-7, atol=1e-9 * float(jnp.abs(u).max()))
 
 
 @pytest.mark.parametrize("ratio", [np.sqrt(10) - 0.5, np.sqrt(8) + 0.5, 3.0])

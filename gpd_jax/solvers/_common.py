@@ -40,8 +40,8 @@ def lifted(scene: Scene):
 
 def residual_force(u, scene: Scene, data):
     """V_i (f_int + b) on free components, 0 on the others [N], for u constrained by the scene."""
-    vol = scene.particles.volume[:, None]
-    return jnp.where(scene.fixed, 0.0, vol * (internal_force(scene.constrain(u), scene, data) + scene.body_force))
+    vol = scene.volume[:, None]
+    return jnp.where(scene.fixed, 0.0, vol * (internal_force(scene.constrain(u), scene, data) + scene.external_force()))
 
 
 def load_norm(scene: Scene, data):
@@ -52,7 +52,7 @@ def load_norm(scene: Scene, data):
 def stiffness_diagonal(scene: Scene, data):
     """Estimate of diag(−∂(V f)/∂u) per component [N/m]: V_i Σ_j C_ij (ξ_a/|ξ|)² V_j, from the
     material's bond stiffness C_ij. Used as the Jacobi preconditioner."""
-    bonds, vol = scene.bonds, scene.particles.volume
+    bonds, vol = scene.bonds, scene.volume
     c = scene.material.bond_stiffness(scene, data) * bonds.neighbour(vol)
     n2 = (bonds.xi / bonds.length[..., None]) ** 2
     return vol[:, None] * bonds.sum(c[..., None] * n2)
@@ -64,7 +64,7 @@ def stable_time_step(scene: Scene, data=None) -> Float[Array, ""]:
     (for bond-based PD, C_ij = c ω g / |ξ|)."""
     data = scene.material.bond_data(scene) if data is None else data
     bonds = scene.bonds
-    c = scene.material.bond_stiffness(scene, data) * bonds.neighbour(scene.particles.volume)
+    c = scene.material.bond_stiffness(scene, data) * bonds.neighbour(scene.volume)
     return jnp.sqrt(2 * scene.material.density / jnp.max(bonds.sum(c)))
 
 

@@ -28,12 +28,12 @@ def solve_relaxation(scene: Scene, *, rtol: float = 1e-8, max_steps: int = 200_0
     """
     data = scene.material.bond_data(scene)
     free = ~scene.fixed
-    vol = scene.particles.volume[:, None]
+    vol = scene.volume[:, None]
     lam = jnp.where(free, 0.25 * 2.0 * stiffness_diagonal(scene, data), 1.0)
     scale = jnp.maximum(load_norm(scene, data), jnp.finfo(lam.dtype).tiny)
 
     def force(u):
-        return jnp.where(free, vol * (internal_force(scene.constrain(u), scene, data) + scene.body_force), 0.0)
+        return jnp.where(free, vol * (internal_force(scene.constrain(u), scene, data) + scene.external_force()), 0.0)
 
     def step(carry, _):
         u, v, f_old = carry

@@ -73,7 +73,7 @@ def solve_static(scene: Scene, *, rtol: float = 1e-8, max_steps: int = 20_000, k
     """
     data = scene.material.bond_data(scene)
     u_d = lifted(scene)
-    vol = scene.particles.volume[:, None]
+    vol = scene.volume[:, None]
     _, f_lin = jax.linearize(lambda u: internal_force(scene.constrain(u), scene, data), u_d)
     matvec, s = scaled_operator(scene, data, lambda du: -vol * f_lin(du))
     b = s * residual_force(u_d, scene, data)

@@ -32,7 +32,7 @@ def solve_verlet(scene: Scene, dt, steps: int, *, u0=None, v0=None, rho0=None, r
     """
     material = scene.material
     data = material.bond_data(scene)
-    vol = scene.particles.volume
+    vol = scene.volume
     rho_ref = material.density
     fixed = scene.fixed
     u = lifted(scene) if u0 is None else scene.constrain(u0)
@@ -45,7 +45,7 @@ def solve_verlet(scene: Scene, dt, steps: int, *, u0=None, v0=None, rho0=None, r
 
     def accel(u):
         f = internal_force(scene.constrain(u), scene, data)
-        return jnp.where(fixed, 0.0, (f + scene.body_force) / rho_ref), f
+        return jnp.where(fixed, 0.0, (f + scene.external_force()) / rho_ref), f
 
     def step(carry, n):
         state, a, bad, where_bad = carry
