@@ -43,6 +43,35 @@ def _plate_hole(args) -> int:
     return 0 if q["converged"] else 2
 
 
+def _run(args) -> int:
+    """``gpd-jax run scene.toml``: solve a scene file (gpd_jax.scenefile)."""
+    import logging
+
+    from . import scenefile
+
+    if args.print_default:
+        print(scenefile.DEFAULT, end="")
+        return 0
+    if args.scene is None:
+        print("gpd-jax run: give a scene file (or --print-default for a commented example)", file=sys.stderr)
+        return 2
+    logging.basicConfig(level=logging.WARNING if args.quiet else logging.INFO, format="%(message)s")
+    try:
+        config = scenefile.load(args.scene, args.set or ())
+    except (ValueError, FileNotFoundError) as e:
+        print(f"gpd-jax run: {args.scene}: {e}", file=sys.stderr)
+        return 2
+    import jax
+
+    jax.config.update("jax_enable_x64", not config["output"]["float32"])
+    import matplotlib
+
+    matplotlib.use("Agg")
+    progress = False if args.quiet else None
+    result = scenefile.run(config, out=args.out, progress=progress, log=(lambda *a: None) if args.quiet else print)
+    return 0 if result.summary["converged"] else 2
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="gpd-jax", description="General Particle Dynamics: differentiable nonlocal mechanics on JAX.")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
@@ -55,6 +84,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default="results", help="output folder (default ./results)")
     p.add_argument("--float32", action="store_true", help="compute in float32 (default float64)")
     p.set_defaults(run=_plate_hole)
+    r = sub.add_parser("run", help="solve a scene file (TOML); --print-default prints a commented example")
+    r.add_argument("scene", nargs="?", help="the scene file (.toml)")
+    r.add_argument("--print-default", action="store_true", help="print a complete commented scene file and exit")
+    r.add_argument("--set", action="append", metavar="SECTION.KEY=VALUE", help="override a key (repeatable)")
+    r.add_argument("--out", default=None, help="output folder (default: the file's output.dir)")
+    r.add_argument("--quiet", action="store_true", help="no progress bar, no summary")
+    r.set_defaults(run=_run)
     return parser
 
 

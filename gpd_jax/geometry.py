@@ -138,3 +138,142 @@ def plate_with_hole(
     dtype = dtype or jnp.asarray(0.0).dtype
     particles = Particles(jnp.asarray(x, dtype), jnp.full(x.shape[0], spacing**2 * thickness, dtype), spacing)
     return particles, sets
+
+
+def from_mesh(
+    mesh,
+    mode: str = "cells",
+    *,
+    thickness: float | None = None,
+    spacing: float | None = None,
+    dtype=None,
+) -> tuple[Particles, dict[str, np.ndarray]]:
+    """Particles from any mesh meshio reads (Gmsh ``.msh``, VTU, XDMF, Abaqus ``.inp``, ...).
+
+    Args:
+        mesh: a ``meshio.Mesh`` or the path of a mesh file (read by :func:`gpd_jax.io.read_mesh`).
+        mode: ``"cells"``: one particle per body cell at its centroid with the cell's measure as
+            volume (lines, triangles, quadrilaterals, tetrahedra, hexahedra; higher-order cells by
+            their corners); ``"nodes"``: one particle per node of the body cells with the lumped
+            volume V_a = Σ_cells |cell| / (corners of the cell) over the cells touching node a.
+        thickness: in 2-D, the out-of-plane thickness [m] that turns areas into volumes.
+        spacing: nominal particle spacing Δx [m]; default (mean particle volume / thickness)^(1/D).
+        dtype: float dtype of the particles (default JAX's).
+
+    The body is made of the cells of the highest topological dimension D present; 2-D meshes
+    with z = 0 (Gmsh writes 3 coordinates) become 2-D clouds. Named sets come from the mesh's
+    physical groups / cell sets (``cell_sets``, or ``gmsh:physical`` with ``field_data``) and
+    point sets: a set of body cells maps to their particles; a lower-dimensional set (e.g. a
+    Gmsh physical curve "top") maps, in "cells" mode, to the particles of the body cells having
+    at least D nodes on it (a facet for straight-sided cells) and, in "nodes" mode, to its nodes.
+
+    Returns:
+        (particles, sets): the cloud and {name: particle indices}.
+
+    Raises:
+        ValueError: unknown ``mode``, no body cells, unsupported body cell types, or degenerate
+            cells (measure ≤ 1e-12 × the median), naming the first of them.
+    """
+    import meshio
+
+    from . import _mesh
+    from ._checks import choice
+    from .io import read_mesh
+
+    choice("mode", mode, ("cells", "nodes"))
+    if not isinstance(mesh, meshio.Mesh):
+        mesh = read_mesh(mesh)
+    if thickness is not None:
+        positive("thickness", thickness)
+    if spacing is not None:
+        positive("spacing", spacing)
+    dims = [_mesh.cell_dim(b.type) for b in mesh.cells]
+    if not dims or max(dims) < 1:
+        raise ValueError(f"mesh must contain cells of dimension >= 1; got cell types {[b.type for b in mesh.cells]}")
+    D = max(dims)
+    body = [k for k, dk in enumerate(dims) if dk == D]
+    bad = sorted({mesh.cells[k].type for k in body if mesh.cells[k].type not in _mesh.CELL_TYPES})
+    if bad:
+        raise ValueError(f"mesh has {D}-D cells of unsupported type {bad}; supported: {sorted(_mesh.CELL_TYPES)}")
+    points = np.asarray(mesh.points, float)
+    if points.shape[1] > D:
+        extra = points[:, D:]
+        if np.ptp(extra, axis=0).max() > 1e-12 * max(np.ptp(points, axis=0).max(), 1e-300):
+            raise ValueError(f"a {D}-D mesh must lie in the coordinate {'plane' if D == 2 else 'axis'} "
+                             f"(constant trailing coordinates); got a spread of {np.ptp(extra, axis=0).tolist()}")
+        points = points[:, :D]
+    if thickness is not None and D != 2:
+        raise ValueError(f"thickness applies to 2-D meshes only; got a {D}-D mesh")
+
+    measures, centroids, offsets, corners = [], [], {}, []
+    total = 0
+    for k in body:
+        block = mesh.cells[k]
+        m, c = _mesh.measure_and_centroid(points, block.type, np.asarray(block.data))
+        measures.append(m)
+        centroids.append(c)
+        corners.append(np.asarray(block.data)[:, : _mesh.CELL_TYPES[block.type][1]])
+        offsets[k] = total
+        total += len(m)
+    measure = np.concatenate(measures)
+    scale = np.median(measure)
+    degenerate = np.flatnonzero(measure <= 1e-12 * scale)
+    if degenerate.size:
+        where = []
+        for g in degenerate[:10]:
+            k = max(b for b in body if offsets[b] <= g)
+            where.append(f"{mesh.cells[k].type} {g - offsets[k]} (block {k})")
+        raise ValueError(f"mesh has {degenerate.size} degenerate cell(s) of zero {'area' if D == 2 else 'measure'}: "
+                         f"{', '.join(where)}{' ...' if degenerate.size > 10 else ''}")
+    factor = 1.0 if thickness is None else thickness
+    n_nodes = len(points)
+    node_sets = {name: np.asarray(idx, int) for name, idx in (mesh.point_sets or {}).items()}
+    raw_sets = _mesh.named_sets(mesh)
+
+    if mode == "cells":
+        x, volume = np.concatenate(centroids), measure * factor
+        cell_nodes = corners
+
+        def from_nodes(nodes):
+            hit = np.zeros(n_nodes, bool)
+            hit[nodes] = True
+            need = min(D, len(nodes))
+            return np.flatnonzero(np.concatenate([hit[c].sum(axis=1) >= need for c in cell_nodes]))
+    else:
+        lumped = np.zeros(n_nodes)
+        for c, m in zip(corners, measures):
+            np.add.at(lumped, c, np.repeat(m[:, None] / c.shape[1], c.shape[1], axis=1))
+        used = np.flatnonzero(lumped > 0)
+        renumber = np.full(n_nodes, -1)
+        renumber[used] = np.arange(used.size)
+        x, volume = points[used], lumped[used] * factor
+
+        def from_nodes(nodes):
+            r = renumber[np.asarray(nodes, int)]
+            return np.unique(r[r >= 0])
+
+    sets = {}
+    for name, per_block in raw_sets.items():
+        body_idx, low_nodes = [], []
+        for k, idx in enumerate(per_block):
+            if idx is None or len(idx) == 0 or k >= len(mesh.cells):
+                continue
+            data = np.asarray(mesh.cells[k].data)[idx]
+            if k in offsets:
+                if mode == "cells":
+                    body_idx.append(offsets[k] + idx)
+                else:
+                    low_nodes.append(data[:, : _mesh.CELL_TYPES[mesh.cells[k].type][1]].ravel())
+            else:
+                low_nodes.append(data.ravel())
+        if low_nodes:
+            nodes = np.unique(np.concatenate(low_nodes))
+            body_idx.append(from_nodes(nodes))
+        if body_idx:
+            sets[name] = np.unique(np.concatenate(body_idx))
+    for name, nodes in node_sets.items():
+        sets.setdefault(name, from_nodes(nodes))
+    if spacing is None:
+        spacing = float(np.mean(volume / factor) ** (1.0 / D))
+    dtype = dtype or jnp.asarray(0.0).dtype
+    return Particles(jnp.asarray(x, dtype), jnp.asarray(volume, dtype), spacing), sets

@@ -37,3 +37,21 @@ def write_vtu(path, x, point_data: dict | None = None) -> Path:
 def read_vtu(path) -> meshio.Mesh:
     """Read a file written by :func:`write_vtu` (or any mesh meshio reads)."""
     return meshio.read(path)
+
+
+def read_mesh(path) -> meshio.Mesh:
+    """Read any mesh meshio reads (Gmsh ``.msh``, VTU, XDMF, Abaqus ``.inp``, ...); turn it into
+    particles with :func:`gpd_jax.geometry.from_mesh`. Raises FileNotFoundError naming the path."""
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"mesh file {str(path)!r} does not exist")
+    return meshio.read(path)
+
+
+def data_path(name: str) -> Path:
+    """Path of a file shipped in ``gpd_jax/data`` (e.g. ``"plate_with_hole.msh"``)."""
+    path = Path(__file__).parent / "data" / name
+    if not path.is_file():
+        available = sorted(p.name for p in path.parent.iterdir())
+        raise ValueError(f"name must be a file shipped in gpd_jax/data ({available}); got {name!r}")
+    return path
