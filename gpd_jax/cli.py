@@ -19,7 +19,8 @@ def _plate_hole(args) -> int:
 
     from . import io, plot, study
 
-    result = study.run_plate(dx=args.dx, m=args.m, model=args.model, method=args.method, nu=args.nu)
+    options = {"progress": False if args.quiet else "auto"} if args.method == "relaxation" else None
+    result = study.run_plate(dx=args.dx, m=args.m, model=args.model, method=args.method, nu=args.nu, solver_options=options)
     q = result.quantities
     print(study.table(q))
     if not q["converged"]:
@@ -83,6 +84,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--nu", type=float, default=None, help="Poisson ratio (default 1/3; bond-based requires 1/3)")
     p.add_argument("--out", default="results", help="output folder (default ./results)")
     p.add_argument("--float32", action="store_true", help="compute in float32 (default float64)")
+    p.add_argument("--quiet", action="store_true", help="no progress bar (relaxation)")
     p.set_defaults(run=_plate_hole)
     r = sub.add_parser("run", help="solve a scene file (TOML); --print-default prints a commented example")
     r.add_argument("scene", nargs="?", help="the scene file (.toml)")

@@ -455,10 +455,10 @@ def run(config: dict, *, out=None, progress: bool | None = None, log=print) -> R
     setup = time.perf_counter() - t0
     options = solver_options(config)
     method = options.pop("method")
-    if progress is not None and method != "static":
-        options["progress"] = progress
-    elif method == "static":
+    if method == "static":
         options.pop("progress", None)
+    else:
+        options["progress"] = progress if progress is not None else options.get("progress", "auto")
     t0 = time.perf_counter()
     sol = jax.block_until_ready(solve(scene, method, **options))
     wall = time.perf_counter() - t0

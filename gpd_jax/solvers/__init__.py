@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import jax
 import numpy as np
 
+from .. import progress as _progress
 from .._checks import choice, is_concrete, positive
 from ..scene import Scene
 from ._common import Solution, report_non_finite, stable_time_step
@@ -15,7 +17,7 @@ METHODS = ("static", "relaxation", "verlet")
 
 
 def solve(scene: Scene, method: str = "static", *, dt=None, steps: int | None = None, safety: float = 0.8,
-          force_dt: bool = False, **options) -> Solution:
+          force_dt: bool = False, progress=False, **options) -> Solution:
     """Solve a scene.
 
     Args:
@@ -25,6 +27,8 @@ def solve(scene: Scene, method: str = "static", *, dt=None, steps: int | None = 
             or "verlet" (explicit dynamics for ``steps`` steps of ``dt`` [s]; default
             dt = ``safety`` × the stable step; options ``u0``, ``v0``, ``rho0``, ``record_energy``).
         force_dt: allow a ``dt`` above the stable time step of :func:`stable_time_step`.
+        progress: "relaxation" and "verlet": show a progress bar (:mod:`gpd_jax.progress`):
+            False (default), True, or "auto" (on in a terminal or notebook, off in CI).
 
     Non-finite results raise FloatingPointError naming the step (Verlet) and the particle.
     """
@@ -47,7 +51,11 @@ def solve(scene: Scene, method: str = "static", *, dt=None, steps: int | None = 
                     f"dt = {float(dt):.4g} s exceeds the stable time step {float(stable):.4g} s (Silling & Askari 2005); "
                     "lower dt or pass force_dt=True"
                 )
-        sol = solve_verlet(scene, dt, int(steps), **options)
+        show = _progress.wanted(progress)
+        with _progress.bar("verlet", total=int(steps), unit="step", enabled=show):
+            sol = solve_verlet(scene, dt, int(steps), progress=show, **options)
+            if show:
+                _progress.update(jax.device_get(sol.iterations))
         if is_concrete(sol.u) and int(sol.history["first_bad_step"]) >= 0:
             i = int(sol.history["bad_particle"])
             raise FloatingPointError(
@@ -56,7 +64,9 @@ def solve(scene: Scene, method: str = "static", *, dt=None, steps: int | None = 
                 f"stable step {float(stable):.4g} s); the solution holds the last finite state"
             )
     elif method == "relaxation":
-        sol = solve_relaxation(scene, **options)
+        show = _progress.wanted(progress)
+        with _progress.bar("relaxation", unit="it", enabled=show):
+            sol = solve_relaxation(scene, progress=show, **options)
     else:
         sol = solve_static(scene, **options)
     if is_concrete(sol.u):

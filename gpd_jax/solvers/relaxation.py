@@ -6,6 +6,7 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 
+from .. import progress as _progress
 from ..equations import internal_force
 from ..scene import Scene
 from ._common import Solution, lifted, load_norm, stiffness_diagonal
@@ -14,7 +15,7 @@ from .static import choose_krylov, krylov_solve, scaled_operator
 
 @eqx.filter_jit
 def solve_relaxation(scene: Scene, *, rtol: float = 1e-8, max_steps: int = 200_000, chunk: int = 200,
-                     tangent_rtol: float = 1e-12) -> Solution:
+                     tangent_rtol: float = 1e-12, progress: bool = False) -> Solution:
     """Adaptive dynamic relaxation with Δt = 1 and the fictitious diagonal density
     Λ_ii = ¼ Δt² Σ_j |K_ij| (Gershgorin bound from the bond stiffness, twice the diagonal):
 
@@ -25,6 +26,8 @@ def solve_relaxation(scene: Scene, *, rtol: float = 1e-8, max_steps: int = 200_0
     ``lax.while_loop`` until ||F|| / ||F(u_D)|| < ``rtol`` or ``max_steps``. Derivatives come
     from the equilibrium R(u; θ) = 0 by the implicit function theorem (``lax.custom_root``; each
     tangent or cotangent is one Krylov solve to ``tangent_rtol``), not from the iterations.
+    ``progress`` (static) reports the iteration count and residual of every chunk to the open
+    :func:`gpd_jax.progress.bar` through ``jax.debug.callback``.
     """
     data = scene.material.bond_data(scene)
     free = ~scene.fixed
@@ -59,7 +62,10 @@ def solve_relaxation(scene: Scene, *, rtol: float = 1e-8, max_steps: int = 200_0
         def body(state):
             u, v, f, it, _ = state
             (u, v, f), _ = jax.lax.scan(step, (u, v, f), None, length=chunk)
-            return u, v, f, it + chunk, jnp.linalg.norm(force(u)) / scale
+            res = jnp.linalg.norm(force(u)) / scale
+            if progress:
+                jax.debug.callback(_progress.update, it + chunk, res)
+            return u, v, f, it + chunk, res
 
         u, v, _, it, res = jax.lax.while_loop(cond, body, state0)
         return scene.constrain(u), (v, it.astype(res.dtype), res)  # float aux: custom_root needs it

@@ -7,6 +7,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .. import progress as _progress
 from ..equations import State, continuity_kernel, density_rate, internal_force
 from ..scene import Scene
 from ._common import Solution, lifted, load_norm, residual_force
@@ -14,7 +15,7 @@ from ._common import Solution, lifted, load_norm, residual_force
 
 @eqx.filter_jit
 def solve_verlet(scene: Scene, dt, steps: int, *, u0=None, v0=None, rho0=None, record_energy: bool = False,
-                 checkpoint_every: int | None = None) -> Solution:
+                 checkpoint_every: int | None = None, progress: bool = False) -> Solution:
     """Velocity Verlet for ρ0 dv/dt = f_int(u) + b, du/dt = v (and dρ/dt of the continuity
     equation when the scene switches it on):
 
@@ -28,7 +29,8 @@ def solve_verlet(scene: Scene, dt, steps: int, *, u0=None, v0=None, rho0=None, r
 
     Reverse-mode derivatives run through the scan with ``jax.checkpoint`` on chunks of
     ``checkpoint_every`` steps (default ⌈√steps⌉): only the chunk boundaries are stored and each
-    chunk is recomputed once, so memory grows like √steps instead of steps.
+    chunk is recomputed once, so memory grows like √steps instead of steps. ``progress``
+    (static) reports the step count after every chunk to the open :func:`gpd_jax.progress.bar`.
     """
     material = scene.material
     data = material.bond_data(scene)
@@ -77,7 +79,13 @@ def solve_verlet(scene: Scene, dt, steps: int, *, u0=None, v0=None, rho0=None, r
     chunk = max(1, int(np.ceil(np.sqrt(steps)))) if checkpoint_every is None else int(checkpoint_every)
     n_chunks, rest = divmod(steps, chunk)
     numbers = jnp.arange(1, steps + 1)
-    run_chunk = jax.checkpoint(lambda c, ns: jax.lax.scan(step, c, ns))
+    def scan_chunk(c, ns):
+        c, out = jax.lax.scan(step, c, ns)
+        if progress:
+            jax.debug.callback(_progress.update, ns[-1])
+        return c, out
+
+    run_chunk = jax.checkpoint(scan_chunk)
     carry, out = jax.lax.scan(run_chunk, carry, numbers[: n_chunks * chunk].reshape(n_chunks, chunk))
     out = jax.tree.map(lambda o: o.reshape((n_chunks * chunk,) + o.shape[2:]), out)
     if rest:

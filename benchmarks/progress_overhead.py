@@ -1,0 +1,57 @@
+"""Overhead of the progress bar on the default relaxation run (`gpd-jax plate-hole --method relaxation`).
+
+    PYTHONPATH=$PWD python benchmarks/progress_overhead.py [--dx 5e-4] [--repeats 3]
+
+Compiles the relaxation solve with and without ``progress`` (two compiled variants: progress
+is a static option), then times each ``--repeats`` times, alternating, after compilation.
+The bar is drawn to stderr (forced on). Prints a table and writes
+benchmarks/results/progress_overhead.json.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+import jax
+
+jax.config.update("jax_enable_x64", True)
+
+from gpd_jax import scenes, solve  # noqa: E402
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser()
+    p.add_argument("--dx", type=float, default=5e-4)
+    p.add_argument("--repeats", type=int, default=3)
+    args = p.parse_args(argv)
+    scene = scenes.plate_with_hole(args.dx)
+    times = {False: [], True: []}
+    iterations = {}
+    for flag in (False, True):  # compile both
+        iterations[flag] = int(jax.block_until_ready(solve(scene, "relaxation", progress=flag)).iterations)
+    for _ in range(args.repeats):
+        for flag in (False, True):
+            t0 = time.perf_counter()
+            jax.block_until_ready(solve(scene, "relaxation", progress=flag).u)
+            times[flag].append(time.perf_counter() - t0)
+    off, on = min(times[False]), min(times[True])
+    result = {"dx": args.dx, "particles": scene.particles.n, "iterations": iterations[False], "chunk": 200,
+              "time_off_s": times[False], "time_on_s": times[True], "best_off_s": off, "best_on_s": on,
+              "overhead_percent": 100 * (on - off) / off}
+    print(f"\nplate with a hole, Δx = {args.dx * 1e3:g} mm, {scene.particles.n} particles, relaxation, "
+          f"{iterations[False]} iterations (chunks of 200)")
+    print(f"{'progress':<10}{'best [s]':>10}{'all [s]':>30}")
+    for flag in (False, True):
+        print(f"{str(flag):<10}{min(times[flag]):>10.3f}{str([round(t, 3) for t in times[flag]]):>30}")
+    print(f"overhead of the bar: {result['overhead_percent']:+.2f} % (best of {args.repeats})")
+    out = Path(__file__).parent / "results" / "progress_overhead.json"
+    out.parent.mkdir(exist_ok=True)
+    out.write_text(json.dumps(result, indent=2))
+    return result
+
+
+if __name__ == "__main__":
+    main()
