@@ -91,18 +91,20 @@ def calibrate(scene: Scene, target, params=("E", "nu"), *, start: dict | None = 
     history, grads = [], []
     if optimiser == "lbfgs":
         opt = optax.lbfgs()
-        value_and_grad = optax.value_and_grad_from_state(fun)
+        value_and_grad = eqx.filter_jit(optax.value_and_grad_from_state(fun))
+        update = eqx.filter_jit(lambda g, state, z, value: opt.update(g, state, z, value=value, grad=g, value_fn=fun))
     else:
         opt = optax.adam(learning_rate)
-        value_and_grad = jax.value_and_grad(fun)
+        value_and_grad = eqx.filter_jit(jax.value_and_grad(fun))
+        update = eqx.filter_jit(opt.update)
     state = opt.init(z)
     for _ in range(steps):
         if optimiser == "lbfgs":
             value, g = value_and_grad(z, state=state)
-            updates, state = opt.update(g, state, z, value=value, grad=g, value_fn=fun)
+            updates, state = update(g, state, z, value)
         else:
             value, g = value_and_grad(z)
-            updates, state = opt.update(g, state, z)
+            updates, state = update(g, state, z)
         gn = float(optax.tree.norm(g)) if hasattr(optax, "tree") else float(optax.global_norm(g))
         history.append(float(value))
         grads.append(gn)
