@@ -19,7 +19,7 @@ import jax
 
 jax.config.update("jax_enable_x64", True)
 
-from gpd_jax import scenes, solve  # noqa: E402
+from gpd_jax import scenes, solve
 
 
 def main(argv=None):
@@ -45,7 +45,7 @@ def main(argv=None):
           f"{iterations[False]} iterations (chunks of 200)")
     print(f"{'progress':<10}{'best [s]':>10}{'all [s]':>30}")
     for flag in (False, True):
-        print(f"{str(flag):<10}{min(times[flag]):>10.3f}{str([round(t, 3) for t in times[flag]]):>30}")
+        print(f"{flag!s:<10}{min(times[flag]):>10.3f}{[round(t, 3) for t in times[flag]]!s:>30}")
     print(f"overhead of the bar: {result['overhead_percent']:+.2f} % (best of {args.repeats})")
     out = Path(__file__).parent / "results" / "progress_overhead.json"
     out.parent.mkdir(exist_ok=True)

@@ -32,7 +32,7 @@ def wanted(progress) -> bool:
             return False
         return "ipykernel" in sys.modules or bool(getattr(sys.stderr, "isatty", lambda: False)())
     if not isinstance(progress, bool):
-        raise ValueError(f"progress must be True, False or 'auto'; got {progress!r}")
+        raise TypeError(f"progress must be True, False or 'auto'; got {progress!r}")
     return progress
 
 

@@ -152,11 +152,7 @@ def _check_value(where: str, value, kind: str, constraint):
     for k in kinds:
         if k == "float" and isinstance(value, (int, float)) and not isinstance(value, bool):
             value, ok = float(value), True
-        elif k == "int" and isinstance(value, int) and not isinstance(value, bool):
-            ok = True
-        elif k == "bool" and isinstance(value, bool) or k == "str" and isinstance(value, str):
-            ok = True
-        elif k == "table" and isinstance(value, dict):
+        elif k == "int" and isinstance(value, int) and not isinstance(value, bool) or k == "bool" and isinstance(value, bool) or k == "str" and isinstance(value, str) or k == "table" and isinstance(value, dict):
             ok = True
         elif k in ("vector", "ints") and isinstance(value, list):
             scalar = int if k == "ints" else (int, float)

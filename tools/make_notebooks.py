@@ -1,0 +1,228 @@
+"""Write the notebooks of notebooks/ (stored without outputs) with nbformat.
+
+    python tools/make_notebooks.py
+
+Each notebook runs top to bottom in CI (pytest --nbmake) at small sizes; set GPD_JAX_SMALL=0
+for the full sizes. Edit the cells here, not in the .ipynb files.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import nbformat as nbf
+
+SETUP = '''import os
+import jax
+jax.config.update("jax_enable_x64", True)
+import numpy as np
+import matplotlib.pyplot as plt
+import gpd_jax as gpd
+from gpd_jax import plot, study, fem
+
+SMALL = os.environ.get("GPD_JAX_SMALL", "1") != "0"  # GPD_JAX_SMALL=0 for the full sizes
+print("small sizes" if SMALL else "full sizes")'''
+
+NOTEBOOKS = {
+    "01_nonlocal_operators": [
+        ("md", """# 01 · Nonlocal operators: the identities of §2.2, numerically
+
+The seed paper builds GPD on the nonlocal vector calculus of Du, Gunzburger, Lehoucq and Zhou.
+For two-point functions G(x, y) and a point function u, with a kernel ω_loc(x, y):
+
+* divergence (Eq. 22): D(G)(x) = Σ_y [G(x, y) + G(y, x)] · ω_loc(x, y) V_y
+* adjoint (Eq. 23): D*(u)(x, y) = −[u(y) − u(x)] ω_loc(x, y)
+* interaction (Eq. 24): N(G)(x) = −Σ_{y ∈ Ω ∪ Ω_I} [G(x, y) + G(y, x)] · ω_loc(x, y) V_y
+
+and they satisfy the nonlocal Gauss theorem ∫_Ω D(G) = ∫_{Ω_I} N(G) (Eq. 25), the adjointness
+∫ u D(G) = ∫∫ D*(u) · G (Eq. 26), and the local limit D(G) → ∇·G as the horizon ε → 0 (Eq. 33).
+We check each on a jittered particle cloud with non-uniform volumes."""),
+        ("code", SETUP),
+        ("code", '''from gpd_jax import geometry, neighbours, operators as op
+import jax.numpy as jnp
+
+n = 16 if SMALL else 32
+h = 1.0 / n
+grid = geometry.grid([0, 0], [1, 1], h)
+rng = np.random.default_rng(0)
+x = np.asarray(grid.x) + rng.uniform(-0.25 * h, 0.25 * h, grid.x.shape)
+cloud = gpd.Particles(x, grid.volume * rng.uniform(0.8, 1.2, grid.n), h)
+delta = 3 * h
+nl = neighbours.build(cloud, delta)
+omega = -op.kernel_gradient("wendland_c2", nl, delta, dim=2)  # ω_loc(x, y) = −∇_y W(y − x)
+print(cloud.n, "particles,", nl.n_bonds, "bonds")'''),
+        ("md", "## Nonlocal Gauss theorem (Eq. 25): the flux out of Ω equals the interaction with the layer Ω_I"),
+        ("code", '''inner = np.all((x > delta) & (x < 1 - delta), axis=1)  # Ω; the rest is the layer Ω_I
+G = jnp.asarray(rng.normal(size=nl.xi.shape))  # any two-point vector function
+D = op.nonlocal_divergence(G, omega, nl, cloud.volume)
+N = op.interaction(G, omega, nl, cloud.volume)
+lhs, rhs = float(jnp.sum((D * cloud.volume)[inner])), float(jnp.sum((N * cloud.volume)[~inner]))
+print(f"∫_Ω D(G) = {lhs:.12e}\\n∫_ΩI N(G) = {rhs:.12e}\\nrelative difference {abs(lhs - rhs) / abs(lhs):.1e}")
+assert abs(lhs - rhs) < 1e-10 * float(jnp.sum(jnp.abs(D * cloud.volume)))'''),
+        ("md", "## Adjointness (Eq. 26): ∫ u D(G) = ∫∫ D*(u) · G"),
+        ("code", '''u = jnp.asarray(rng.normal(size=cloud.n))
+vj = nl.neighbour(cloud.volume)
+lhs = float(jnp.sum(cloud.volume * u * op.nonlocal_divergence(G, omega, nl, cloud.volume)))
+rhs = float(jnp.sum(cloud.volume[:, None] * vj * jnp.sum(op.nonlocal_adjoint(u, omega, nl) * G, axis=-1)))
+print(f"{lhs:.12e}  {rhs:.12e}  relative difference {abs(lhs - rhs) / abs(lhs):.1e}")
+assert abs(lhs - rhs) < 1e-10 * abs(lhs)'''),
+        ("md", """## Local limit (Eq. 33): D(G)(x, x) → ∇·G as ε shrinks, at second order
+
+A Gaussian kernel of width ε/4 on a grid with ε/Δx = 12.5; G(x, y) = (sin(x₁ + 2y₂), cos(x₂) y₁² + x₁y₂)."""),
+        ("code", '''from gpd_jax import kernels
+
+def local_limit_error(eps, ratio=12.5):
+    h = eps / ratio
+    x0 = np.array([0.3, 0.2])
+    p = geometry.grid(x0 - 20 * h, x0 + 20 * h, h)
+    nlist = neighbours.build(p, eps, margin=0.0)
+    w = -op.kernel_gradient(kernels.Gaussian(width=0.25), nlist, eps, dim=2)
+    Gf = lambda a, b: jnp.stack([jnp.sin(a[..., 0] + 2 * b[..., 1]), jnp.cos(a[..., 1]) * b[..., 0] ** 2 + a[..., 0] * b[..., 1]], -1)
+    xi = p.x[:, None] * jnp.ones_like(nlist.xi)
+    Dg = op.nonlocal_divergence(Gf(xi, xi + nlist.xi), w, nlist, p.volume)
+    i = int(jnp.argmin(jnp.linalg.norm(p.x - x0, axis=1)))
+    exact = jnp.trace(jax.jacfwd(lambda z: Gf(z, z))(p.x[i]))
+    return abs(float(Dg[i] - exact))
+
+eps = [0.4, 0.2, 0.1] if SMALL else [0.4, 0.2, 0.1, 0.05]
+err = np.array([local_limit_error(e) for e in eps])
+order = np.log(err[:-1] / err[1:]) / np.log(2)
+print("ε:", eps, "\\nerror:", err, "\\nobserved order:", order)
+fig, ax = plt.subplots(figsize=(5, 3.5))
+ax.loglog(eps, err, "o-", label="|D(G) − ∇·G|")
+ax.loglog(eps, err[0] * (np.array(eps) / eps[0]) ** 2, "k--", label="ε²")
+ax.set_xlabel("ε"); ax.legend(); ax.grid(True, which="both", alpha=0.3)
+assert order.min() > 1.7'''),
+        ("md", "## Affine fields are reproduced exactly by the PD deformation gradient (Eq. 50) and corrected SPH (Eq. 63)"),
+        ("code", '''H = jnp.array([[0.3, -0.7], [1.1, 0.2]])
+u = cloud.x @ H.T + jnp.array([0.5, -2.0])
+F_pd = op.deformation_gradient(u, op.influence("conical", nl, delta, spacing=h), nl, cloud.volume)
+F_sph = op.sph_deformation_gradient(u, op.kernel_gradient("cubic_spline", nl, delta, dim=2), nl, cloud.volume)
+print("max |F_PD − (I + H)| =", float(jnp.abs(F_pd - (jnp.eye(2) + H)).max()))
+print("max |F_SPH − (I + H)| =", float(jnp.abs(F_sph - (jnp.eye(2) + H)).max()))
+assert float(jnp.abs(F_pd - (jnp.eye(2) + H)).max()) < 1e-10'''),
+    ],
+    "02_plate_with_hole": [
+        ("md", """# 02 · The plate with a hole against FEM as the horizon shrinks (seed paper Fig. 7)
+
+The reference plate of DESIGN.md §5 (50 mm square, 5 mm hole, 200 GPa, 5 kN at the top edge,
+clamped bottom edge), bond-based GPD with δ = 3Δx, compared with the mesh-converged P2 FEM
+solution of `gpd_jax.fem`. As δ (and Δx) shrink, the GPD displacement approaches FEM."""),
+        ("code", SETUP),
+        ("code", '''ref = fem.plate_with_hole_fem()  # cached in ~/.cache/gpd_jax after the first call
+spacings = [2e-3, 1e-3] if SMALL else [2e-3, 1e-3, 5e-4, 2.5e-4]
+results = {dx: study.run_plate(dx=dx, m=3.0, fem_reference=ref, split_compile=False) for dx in spacings}
+for dx, r in results.items():
+    q = r.quantities
+    print(f"Δx = {dx * 1e3:5.2f} mm, δ = {3 * dx * 1e3:4.1f} mm: {q['particles']:6d} particles, "
+          f"error {100 * q['error_l2']:.2f} %, Kt {q['kt']:.3f} (FEM {q['fem_kt']:.3f}), solve {q['time_solve_s']:.2f} s")'''),
+        ("md", "## u_y along the vertical line x = 0 above the hole, and u_x along the horizontal line y = 0 (Fig. 7)"),
+        ("code", '''fig, axes = plt.subplots(1, 2, figsize=(11, 4), constrained_layout=True)
+line = np.linspace(0.005, 0.025, 200)
+for dx, r in results.items():
+    x = np.asarray(r.scene.particles.x); u = np.asarray(r.solution.u); plate = np.asarray(r.scene.sets["plate"])
+    near_y = plate[(np.abs(x[plate, 0]) < dx) & (x[plate, 1] > 0)]
+    near_x = plate[(np.abs(x[plate, 1]) < dx) & (x[plate, 0] > 0)]
+    axes[0].plot(x[near_y, 1] * 1e3, u[near_y, 1] * 1e6, ".", label=f"GPD δ = {3 * dx * 1e3:g} mm")
+    axes[1].plot(x[near_x, 0] * 1e3, u[near_x, 0] * 1e6, ".", label=f"GPD δ = {3 * dx * 1e3:g} mm")
+axes[0].plot(line * 1e3, ref.displacement_at(np.stack([0 * line, line], 1))[:, 1] * 1e6, "k-", label="FEM")
+axes[1].plot(line * 1e3, ref.displacement_at(np.stack([line, 0 * line], 1))[:, 0] * 1e6, "k-", label="FEM")
+axes[0].set(xlabel="y [mm] (x = 0)", ylabel="u_y [µm]"); axes[1].set(xlabel="x [mm] (y = 0)", ylabel="u_x [µm]")
+for ax in axes: ax.legend(); ax.grid(alpha=0.3)'''),
+        ("code", '''fig = plot.convergence([[3 * dx for dx in spacings]], [[results[dx].quantities["error_l2"] for dx in spacings]],
+                       labels=["bond-based, δ = 3Δx"])
+errors = [results[dx].quantities["error_l2"] for dx in spacings]
+assert errors[-1] < errors[0]  # closer to FEM as the horizon shrinks'''),
+        ("code", '''finest = results[spacings[-1]]
+plate = np.asarray(finest.scene.sets["plate"])
+x = np.asarray(finest.scene.particles.x)
+fig = plot.compare_fields(x[plate], np.asarray(finest.solution.u)[plate, 1], finest.u_fem[plate, 1],
+                          title=f"u_y, Δx = {spacings[-1] * 1e3:g} mm")
+fig = plot.field(x[plate], finest.stress[plate], component=(1, 1), label="σ_yy [Pa]", title="nonlocal stress σ_yy")'''),
+    ],
+    "03_calibration": [
+        ("md", """# 03 · Gradients through the solver, and fitting E to the FEM solution
+
+Every float leaf of a `Scene` (E, ν, density, horizon, loads) can be differentiated through
+`gpd.solve`: the static solve is differentiated by the implicit function theorem (one adjoint
+Krylov solve), never through the iterations. We check a gradient against central finite
+differences, then fit Young's modulus of the bond-based plate to the FEM displacements with
+`gpd_jax.calibrate.calibrate` (L-BFGS)."""),
+        ("code", SETUP),
+        ("code", '''import equinox as eqx
+import jax.numpy as jnp
+from gpd_jax.calibrate import calibrate
+
+dx = 2e-3 if SMALL else 1e-3
+scene = gpd.scenes.plate_with_hole(dx=dx)
+top = scene.sets["top"]
+
+def mean_top_uy(E):
+    s = eqx.tree_at(lambda s: s.material.E, scene, E)
+    return gpd.solve(s, rtol=1e-12).u[top, 1].mean()
+
+E0 = jnp.asarray(200e9)
+value, grad = jax.value_and_grad(mean_top_uy)(E0)
+h = 1e-4 * E0
+fd = (mean_top_uy(E0 + h) - mean_top_uy(E0 - h)) / (2 * h)
+print(f"mean top u_y = {float(value):.6e} m; d/dE: autodiff {float(grad):.6e}, central FD {float(fd):.6e} m/Pa")
+assert abs(float(grad) - float(fd)) < 1e-5 * abs(float(fd))'''),
+        ("md", "## Fit E to the FEM displacement field (start from 120 GPa)"),
+        ("code", '''ref = fem.plate_with_hole_fem()
+x = np.asarray(scene.particles.x)
+plate = np.asarray(scene.sets["plate"])
+target = np.zeros(x.shape)
+target[plate] = ref.displacement_at(x[plate])
+result = calibrate(scene, target, ("E",), start={"E": 120e9}, mask=plate, steps=10 if SMALL else 50)
+print(f"{result.steps} steps: E = {result.values['E'] / 1e9:.2f} GPa (FEM used 200 GPa), "
+      f"loss {result.loss[0]:.3e} -> {result.loss[-1]:.3e}")
+fig = plot.loss_curve(result.loss, grad_norm=result.grad_norm, title="Fitting E to FEM")
+assert result.loss[-1] < 0.1 * result.loss[0] and abs(result.values["E"] / 200e9 - 1) < 0.05'''),
+        ("md", """The fitted modulus differs from the FEM's 200 GPa by the discretisation error of the GPD
+solution (the nonlocal model is slightly softer or stiffer than the local one at a finite
+horizon): calibration absorbs it into an effective E."""),
+    ],
+    "04_time_vs_error": [
+        ("md", """# 04 · Wall time against error
+
+The same plate solved by the static Krylov solver and by adaptive dynamic relaxation (the seed
+paper's method) at several spacings; each point is (relative L2 error against FEM, solve time).
+Timings on a shared machine are indicative only. `benchmarks/time_vs_error.py` runs the full
+study."""),
+        ("code", SETUP),
+        ("code", '''ref = fem.plate_with_hole_fem()
+spacings = [2e-3, 1e-3] if SMALL else [2e-3, 1e-3, 5e-4]
+methods = ["static", "relaxation"]
+table = {m: [] for m in methods}
+for method in methods:
+    for dx in spacings:
+        q = study.run_plate(dx=dx, method=method, fem_reference=ref).quantities  # solves twice: compile, then timed
+        table[method].append((q["error_l2"], q["time_solve_s"], q["iterations"]))
+        print(f"{method:<11} Δx = {dx * 1e3:4.1f} mm: error {100 * q['error_l2']:.3f} %, solve {q['time_solve_s']:.3f} s, "
+              f"{q['iterations']} iterations, compile {q['time_compile_s']:.2f} s")'''),
+        ("code", '''fig = plot.time_vs_error([[t for _, t, _ in table[m]] for m in methods], [[e for e, _, _ in table[m]] for m in methods],
+                         labels=methods)
+for m in methods:  # both methods reach the same equilibrium: same error at each spacing
+    assert all(e < 0.05 for e, _, _ in table[m])
+np.testing.assert_allclose([e for e, _, _ in table["static"]], [e for e, _, _ in table["relaxation"]], rtol=1e-3)'''),
+    ],
+}
+
+
+def main() -> None:
+    out = Path(__file__).resolve().parents[1] / "notebooks"
+    out.mkdir(exist_ok=True)
+    for name, cells in NOTEBOOKS.items():
+        nb = nbf.v4.new_notebook()
+        nb.metadata["kernelspec"] = {"display_name": "Python 3", "language": "python", "name": "python3"}
+        nb.metadata["language_info"] = {"name": "python"}
+        nb.cells = [nbf.v4.new_markdown_cell(src) if kind == "md" else nbf.v4.new_code_cell(src) for kind, src in cells]
+        for k, cell in enumerate(nb.cells):
+            cell["id"] = f"{name[:2]}-{k:02d}"
+        nbf.validate(nb)
+        nbf.write(nb, out / f"{name}.ipynb")
+        print(f"wrote {out / name}.ipynb")
+
+
+if __name__ == "__main__":
+    main()
