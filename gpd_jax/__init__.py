@@ -1,9 +1,9 @@
 """gpd-jax: General Particle Dynamics — differentiable nonlocal solid mechanics on JAX."""
 
-from . import bonds, equations, geometry, kernels, materials, neighbours, operators, scene, scenes, solvers
+from . import bonds, equations, geometry, io, kernels, materials, neighbours, operators, progress, scene, scenefile, scenes, solvers
 from .bonds import Bonds
 from .equations import State, internal_force, rhs
-from .geometry import Particles, grid, plate_with_hole
+from .geometry import Particles, from_mesh, grid, plate_with_hole
 from .materials import BondBased, Correspondence, StateBased
 from .neighbours import NeighbourList
 from .operators import (

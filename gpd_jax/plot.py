@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import matplotlib.pyplot as plt
 import numpy as np
+from jaxtyping import ArrayLike, Float
+from matplotlib.figure import Figure
 
 
 def compare_fields(x, gpd_values, fem_values, *, label="u_y [m]", title=None):
@@ -52,7 +54,8 @@ def _marker_size(x):
     return (260.0 * spacing / extent.max()) ** 2 * 1.6
 
 
-def field(x, values, *, label=None, title=None, component=None, cmap="viridis"):
+def field(x: Float[ArrayLike, "N 2"], values: Float[ArrayLike, "N ..."], *, label=None, title=None, component=None,
+          cmap="viridis") -> Figure:
     """One field on the particles (2-D scatter): a scalar (N,), a vector (N, d) (its magnitude,
     or ``component``), or a tensor (N, d, d) (its ``component`` = (a, b), default the von Mises
     stress of a 2-D tensor). Returns the figure."""
@@ -81,7 +84,7 @@ def field(x, values, *, label=None, title=None, component=None, cmap="viridis"):
     return fig
 
 
-def loss_curve(loss, *, grad_norm=None, title="Calibration"):
+def loss_curve(loss: Float[ArrayLike, " steps"], *, grad_norm=None, title="Calibration") -> Figure:
     """Loss (and gradient norm) against optimiser step, log scale; e.g. a
     :class:`~gpd_jax.calibrate.CalibrationResult`'s ``loss`` and ``grad_norm``."""
     fig, ax = plt.subplots(figsize=(6, 4), constrained_layout=True)
@@ -95,7 +98,7 @@ def loss_curve(loss, *, grad_norm=None, title="Calibration"):
     return fig
 
 
-def time_vs_error(times, errors, *, labels, title="Wall time against error"):
+def time_vs_error(times, errors, *, labels, title="Wall time against error") -> Figure:
     """Fronts of wall time [s] against relative error (lists of series), log-log; the Pareto
     front of all points is drawn as a step line."""
     fig, ax = plt.subplots(figsize=(6, 4.5), constrained_layout=True)

@@ -1,0 +1,24 @@
+"""gpd-jax: General Particle Dynamics — differentiable nonlocal solid mechanics on JAX."""
+
+from . import bonds, equations, geometry, io, kernels, materials, neighbours, operators, progress, scene, scenefile, scenes, solvers
+from .bonds import Bonds
+from .equations import State, internal_force, rhs
+from .geometry import Particles, from_mesh, grid, plate_with_hole
+from .materials import BondBased, Correspondence, StateBased
+from .neighbours import NeighbourList
+from .operators import (
+    deformation_gradient,
+    influence,
+    interaction,
+    kernel_gradient,
+    nonlocal_adjoint,
+    nonlocal_divergence,
+    nonlocal_gradient,
+    shape_tensor,
+    sph_correction,
+    sph_deformation_gradient,
+)
+from .scene import BodyForce, Dirichlet, Ghost, Scene, Traction
+from .solvers import Solution, solve, stable_time_step
+
+__version__ = "0.1.0"

@@ -1,0 +1,55 @@
+"""Input validation shared by the public constructors (host side, before tracing)."""
+
+from __future__ import annotations
+
+import math
+
+import jax
+import numpy as np
+
+
+def is_concrete(*values) -> bool:
+    """True when no value is a tracer, i.e. checks can look at the numbers."""
+    return not any(isinstance(v, jax.core.Tracer) for v in jax.tree_util.tree_leaves(values))
+
+
+def positive(name: str, value, *, allow_zero: bool = False) -> None:
+    """Raise ValueError unless ``value`` is a finite scalar > 0 (or >= 0)."""
+    if not is_concrete(value):
+        return
+    v = np.asarray(value)
+    if v.ndim != 0:
+        raise ValueError(f"{name} must be a scalar, got an array of shape {v.shape}")
+    v = float(v)
+    ok = math.isfinite(v) and (v >= 0 if allow_zero else v > 0)
+    if not ok:
+        bound = ">= 0" if allow_zero else "> 0"
+        raise ValueError(f"{name} must be finite and {bound}, got {v!r}")
+
+
+def in_range(name: str, value, low: float, high: float, *, closed: bool = False) -> None:
+    """Raise ValueError unless low < value < high (or low <= value <= high)."""
+    if not is_concrete(value):
+        return
+    v = float(np.asarray(value))
+    ok = (low <= v <= high) if closed else (low < v < high)
+    if not (math.isfinite(v) and ok):
+        lo, hi = ("[", "]") if closed else ("(", ")")
+        raise ValueError(f"{name} must lie in {lo}{low}, {high}{hi}, got {v!r}")
+
+
+def finite_array(name: str, value) -> None:
+    """Raise ValueError naming the first non-finite entry of ``value``."""
+    if not is_concrete(value):
+        return
+    a = np.asarray(value)
+    bad = ~np.isfinite(a)
+    if bad.any():
+        where = tuple(int(i) for i in np.argwhere(bad)[0])
+        raise ValueError(f"{name} must be finite; entry {where} is {a[where]!r}")
+
+
+def choice(name: str, value, allowed) -> None:
+    """Raise ValueError unless ``value`` is one of ``allowed``."""
+    if value not in allowed:
+        raise ValueError(f"unknown {name} {value!r}; allowed: {', '.join(map(repr, allowed))}")

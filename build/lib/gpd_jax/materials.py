@@ -1,0 +1,372 @@
+"""Constitutive models. Each is an ``eqx.Module`` whose float leaves (E, ν, density, thickness)
+can be differentiated; the kind of model and its options are static.
+
+A material turns a displacement field into the internal force density f_i [N/m^3] of the
+momentum equation (Eq. 85): ``force_density(u, scene, bond_data)``. Quantities that do not
+change during a solve (bond stiffnesses, weighted volumes, surface-correction factors) come from
+``bond_data(scene)``, computed once per solve and passed back in. All bond sums go through the
+scene's :class:`~gpd_jax.bonds.Bonds`, so the models run on any bond representation.
+"""
+
+from __future__ import annotations
+
+import abc
+import math
+from typing import TYPE_CHECKING, ClassVar
+
+import equinox as eqx
+import jax.numpy as jnp
+import numpy as np
+
+from . import kernels, operators
+from ._checks import choice, in_range, positive
+
+if TYPE_CHECKING:
+    from .scene import Scene
+
+PLANES = ("plane_stress", "plane_strain", "3d")
+
+
+def lame(E, nu, plane: str):
+    """(λ, μ) of the effective 2-D or 3-D isotropic continuum [Pa]; plane stress uses
+    λ* = 2λμ/(λ + 2μ) so that the in-plane response is that of a thin plate."""
+    lam = E * nu / ((1 + nu) * (1 - 2 * nu))
+    mu = E / (2 * (1 + nu))
+    if plane == "plane_stress":
+        lam = 2 * lam * mu / (lam + 2 * mu)
+    return lam, mu
+
+
+def elasticity_tensor(E, nu, plane: str, dim: int):
+    """C_abcd = λ δ_ab δ_cd + μ (δ_ac δ_bd + δ_ad δ_bc) of the effective continuum."""
+    lam, mu = lame(E, nu, plane)
+    eye = jnp.eye(dim)
+    return (
+        lam * jnp.einsum("ab,cd->abcd", eye, eye)
+        + mu * (jnp.einsum("ac,bd->abcd", eye, eye) + jnp.einsum("ad,bc->abcd", eye, eye))
+    )
+
+
+class Material(eqx.Module):
+    """Common parameters of every model.
+
+    Attributes:
+        E: Young's modulus [Pa].
+        nu: Poisson's ratio [-].
+        density: mass density ρ [kg/m^3].
+        thickness: plate thickness t [m] (2-D only; volumes already include it, it enters the
+            bond-based micromodulus).
+        plane: "plane_stress", "plane_strain" or "3d" (static).
+    """
+
+    #: whether −∂f/∂u is symmetric (V-weighted), i.e. CG applies to the static solve
+    symmetric: ClassVar[bool] = True
+
+    E: jnp.ndarray
+    nu: jnp.ndarray
+    density: jnp.ndarray
+    thickness: jnp.ndarray
+    plane: str = eqx.field(static=True)
+
+    def __check_init__(self):
+        choice("plane", self.plane, PLANES)
+        positive("E", self.E)
+        positive("density", self.density)
+        positive("thickness", self.thickness)
+        in_range("nu", self.nu, -1.0, 0.5)
+
+    @property
+    def dim(self) -> int:
+        return 3 if self.plane == "3d" else 2
+
+    def check_scene(self, scene: Scene) -> None:
+        if scene.particles.dim != self.dim:
+            raise ValueError(
+                f"material plane={self.plane!r} needs {self.dim}-D particles; the scene's particles are {scene.particles.dim}-D"
+            )
+
+    @abc.abstractmethod
+    def bond_data(self, scene: Scene):
+        """Bond quantities constant during a solve (a pytree of arrays)."""
+
+    @abc.abstractmethod
+    def force_density(self, u, scene: Scene, data=None):
+        """Internal force density f_i [N/m^3] for displacements u (N, d) [m]."""
+
+    @abc.abstractmethod
+    def bond_stiffness(self, scene: Scene, data):
+        """A bond spring constant C_ij [N/m^6] (per unit volume squared, per metre of
+        relative displacement) bounding the model's stiffness: the Jacobi preconditioner and
+        the stable time step (Silling & Askari 2005) are built from it."""
+
+
+def _init(self, E, nu, density, thickness, plane):
+    self.E = jnp.asarray(E, dtype=float)
+    self.nu = jnp.asarray(nu, dtype=float)
+    self.density = jnp.asarray(density, dtype=float)
+    self.thickness = jnp.asarray(thickness, dtype=float)
+    self.plane = plane
+
+
+def micromodulus(E, thickness, horizon, plane: str, kernel):
+    """Bond-based micromodulus c [N/m^6] for influence φ: c = c_1 ∫_0^1 q^d dq / ∫_0^1 φ q^d dq,
+    with the constant-influence values c_1 = 9E/(π t δ³) in plane stress (ν = 1/3),
+    48E/(5π t δ³) in plane strain (ν = 1/4) and 12E/(π δ⁴) in 3-D (ν = 1/4) (Silling & Askari
+    2005; Madenci & Oterkus 2014, §2.5). The ratio of moments keeps the strain energy of a
+    homogeneous deformation equal to the continuum's for any influence function."""
+    if plane == "plane_stress":
+        c1 = 9 * E / (math.pi * thickness * horizon**3)
+    elif plane == "plane_strain":
+        c1 = 48 * E / (5 * math.pi * thickness * horizon**3)
+    else:
+        c1 = 12 * E / (math.pi * horizon**4)
+    d = 3 if plane == "3d" else 2
+    return c1 / ((d + 1) * kernel.moment(d))
+
+
+class BondBased(Material):
+    """Linearised micro-elastic (PMB) bond model of Eq. 81-84:
+    f_i = Σ_j c ω(|ξ|) g_ij (ξ ⊗ ξ / |ξ|³)(u_j − u_i) V_j.
+
+    The micromodulus for influence φ is c = c_1 ∫_0^1 q^d dq / ∫_0^1 φ(q) q^d dq (d = 2 or 3),
+    given by :func:`micromodulus`. ν is fixed
+    by the model: 1/3 in plane stress, 1/4 in plane strain and 3-D.
+
+    ``calibration="directional"`` (2-D) multiplies each bond by a + b cos 4θ (θ the bond's angle)
+    with a, b chosen so that the full lattice stencil of the grid spacing reproduces the
+    continuum strain energy of *every* homogeneous strain (both independent fourth moments of
+    the square lattice); without it the square grid is anisotropic (about 5 % soft in shear at
+    m = 3, DESIGN.md §6). ``"continuum"`` keeps the continuum micromodulus alone.
+
+    ``surface_correction="energy"`` applies the energy method (Madenci & Oterkus 2014, §4.2):
+    per particle and direction a, g_i^a = W_a / W_i^a, the ratio of the continuum strain energy
+    density of the uniaxial strain ε_aa to the discrete one; bond factor
+    g_ij = [Σ_a (n_a / ḡ^a)²]^{-1/2}, ḡ^a = (g_i^a + g_j^a)/2, n = ξ/|ξ|. It also removes the
+    discrete-sum stiffening of the bulk at finite m. ``None`` uses g_ij = 1.
+    """
+
+    surface_correction: str | None = eqx.field(static=True)
+    calibration: str = eqx.field(static=True)
+
+    def __init__(self, E, nu=None, density=7850.0, thickness=1.0, plane="plane_stress", surface_correction="energy",
+                 calibration="directional"):
+        fixed = 1 / 3 if plane == "plane_stress" else 0.25
+        _init(self, E, fixed if nu is None else nu, density, thickness, plane)
+        self.surface_correction = surface_correction
+        self.calibration = calibration
+
+    def __check_init__(self):  # runs after Material.__check_init__ (equinox checks the whole MRO)
+        choice("surface_correction", self.surface_correction, (None, "energy"))
+        choice("calibration", self.calibration, ("continuum", "directional"))
+        fixed = 1 / 3 if self.plane == "plane_stress" else 0.25
+        if abs(float(self.nu) - fixed) > 1e-9:
+            raise ValueError(
+                f"nu must be {fixed:.6g} for the bond-based model in {self.plane} (bond-based PD has a fixed Poisson ratio); "
+                f"got {float(self.nu)!r}; use StateBased or Correspondence for other values"
+            )
+
+    def bond_data(self, scene: Scene):
+        self.check_scene(scene)
+        c = micromodulus(self.E, self.thickness, scene.horizon, self.plane, scene.kernel)
+        k = c * scene.influence() / scene.bonds.length**3
+        if self.calibration == "directional" and self.dim == 2:
+            a, b = self._directional_factor(c, scene)
+            k = k * (a + b * _cos4(scene.bonds))
+        if self.surface_correction == "energy":
+            k = k * self._energy_factor(k, scene)
+        return k
+
+    def _directional_factor(self, c, scene: Scene):
+        """(a, b) of the bond factor a + b cos 4θ from the square-lattice stencil (2-D)."""
+        off, r, wv = _lattice_stencil(scene)
+        k = c * wv / r**3
+        c2 = (off[:, 0] / r) ** 2
+        s2 = 1.0 - c2
+        cos4 = 1.0 - 8.0 * c2 * s2
+        r4 = k * r**4
+        m1, m2 = jnp.sum(r4 * c2 * c2), jnp.sum(r4 * c2 * c2 * cos4)
+        n1, n2 = jnp.sum(r4 * c2 * s2), jnp.sum(r4 * c2 * s2 * cos4)
+        C = elasticity_tensor(self.E, self.nu, self.plane, 2)
+        t1, t2 = 2 * C[0, 0, 0, 0], 2 * C[0, 0, 1, 1]  # T_1111 = 2 C_1111, T_1122 = 2 C_1122
+        det = m1 * n2 - m2 * n1
+        return (t1 * n2 - m2 * t2) / det, (m1 * t2 - n1 * t1) / det
+
+    def _energy_factor(self, k, scene: Scene):
+        bonds = scene.bonds
+        vj = bonds.neighbour(scene.particles.volume)
+        c_aaaa = elasticity_tensor(self.E, self.nu, self.plane, self.dim)[0, 0, 0, 0]
+        # W_i^a = ¼ Σ_j k_ij ξ_a⁴ V_j for ε_aa = 1;  continuum W_a = ½ C_aaaa
+        w_pd = 0.25 * bonds.sum((k * vj)[..., None] * bonds.xi**4)
+        g = 0.5 * c_aaaa / w_pd  # (N, d)
+        if scene.has_ghosts:  # a ghost mirrors its source: it takes the source's factors
+            g = g[scene.ghost_source]
+        g_bar = 0.5 * (g[:, None, :] + bonds.neighbour(g))
+        n = bonds.xi / bonds.length[..., None]
+        return jnp.where(bonds.mask, jnp.sum((n / jnp.where(bonds.mask[..., None], g_bar, 1.0)) ** 2, -1) ** -0.5, 0.0)
+
+    def force_density(self, u, scene: Scene, data=None):
+        k = self.bond_data(scene) if data is None else data
+        bonds = scene.bonds
+        eta = bonds.difference(u)
+        proj = jnp.sum(bonds.xi * eta, -1) * k * bonds.neighbour(scene.particles.volume)
+        return bonds.sum(proj[..., None] * bonds.xi)
+
+    def bond_stiffness(self, scene: Scene, data):
+        return data * scene.bonds.length**2  # c ω g / |ξ|
+
+
+class StateBased(Material):
+    """Linear peridynamic solid (LPS, ordinary state-based; Silling et al. 2007; 2-D forms of
+    Le, Silling & Bobaru 2014), linearised in the displacement. With the strain energy density
+
+        W_i = (κ/2) θ_i² + (α/(2 m_i)) Σ_j ω f_ij (e^d_ij)² V_j,
+        e_ij = ξ·η/|ξ|,  m_i = Σ_j ω |ξ|² V_j,  θ_i = (d/m_i) Σ_j ω |ξ| e_ij V_j,  e^d = e − θ|ξ|/d,
+
+    the force state is t_ij = ∂W_i/∂e_ij / V_j and f_i = Σ_j (t_ij + t_ji) ξ/|ξ| V_j, with
+    κ = K, α = 15μ in 3-D and κ = λ* + μ, α = 8μ in 2-D (λ* of plane stress or strain, see
+    :func:`lame`). Any ν in (−1, 1/2).
+
+    ``calibration="directional"`` (2-D) sets f_ij = a + b cos 4θ_ij with a, b from the square
+    lattice's moments S_k = Σ ω |ξ|² cos^k(4θ) V so that the deviatoric energy of every
+    homogeneous strain is isotropic and exact (b = −a S1/S2, a = S0/(S0 − S1²/S2));
+    ``"continuum"`` uses f = 1.
+    """
+
+    calibration: str = eqx.field(static=True)
+
+    def __init__(self, E, nu, density=7850.0, thickness=1.0, plane="plane_stress", calibration="directional"):
+        _init(self, E, nu, density, thickness, plane)
+        self.calibration = calibration
+
+    def __check_init__(self):
+        choice("calibration", self.calibration, ("continuum", "directional"))
+
+    def bond_data(self, scene: Scene):
+        self.check_scene(scene)
+        bonds = scene.bonds
+        w = scene.influence() * bonds.neighbour(scene.particles.volume)  # ω V_j
+        m = bonds.sum(w * bonds.length**2)
+        if scene.has_ghosts:  # a ghost's neighbourhood is its source's, mirrored
+            m = m[scene.ghost_source]
+        f = jnp.ones_like(w)
+        if self.calibration == "directional" and self.dim == 2:
+            off, r, wl = _lattice_stencil(scene)
+            cos4 = 1.0 - 8.0 * (off[:, 0] * off[:, 1]) ** 2 / r**4
+            s0, s1, s2 = (jnp.sum(wl * r**2 * cos4**k) for k in range(3))
+            a = s0 / (s0 - s1**2 / s2)
+            f = a * (1.0 - s1 / s2 * _cos4(bonds))
+        return w, m, f
+
+    def _moduli(self):
+        lam, mu = lame(self.E, self.nu, self.plane)
+        if self.dim == 3:
+            return lam + 2 * mu / 3, 15 * mu
+        return lam + mu, 8 * mu
+
+    def force_density(self, u, scene: Scene, data=None):
+        w, m, f = self.bond_data(scene) if data is None else data
+        bonds, d = scene.bonds, self.dim
+        kappa, alpha = self._moduli()
+        r = bonds.length
+        e = jnp.sum(bonds.xi * bonds.difference(u), -1) / r
+        theta = d / m * bonds.sum(w * r * e)
+        ed = e - theta[:, None] * r / d
+        q = bonds.sum(w * f * ed * r)  # Σ ω f e^d |ξ| V (zero when f = 1)
+        t = ((d * kappa * theta / m - alpha * q / m**2)[:, None] * r + (alpha / m)[:, None] * f * ed) * scene.influence()
+        t = jnp.where(bonds.mask, t, 0.0)
+        vj = bonds.neighbour(scene.particles.volume)
+        return bonds.sum(((t + bonds.reverse(t)) * vj / r)[..., None] * bonds.xi)
+
+    def bond_stiffness(self, scene: Scene, data):
+        # the direct (deviatoric) part of ∂f_i/∂u_j: α ω f (1/m_i + 1/m_j)
+        _, m, f = data
+        _, alpha = self._moduli()
+        inv_m = 1.0 / m
+        return alpha * f * scene.influence() * (inv_m[:, None] + scene.bonds.neighbour(inv_m))
+
+
+def _cos4(bonds):
+    """cos 4θ of every bond (2-D)."""
+    return 1.0 - 8.0 * (bonds.xi[..., 0] * bonds.xi[..., 1]) ** 2 / bonds.length**4
+
+
+def _lattice_stencil(scene: Scene):
+    """Bond offsets, lengths and ω·V of the full square-lattice neighbourhood of the scene's
+    spacing and horizon (the bulk stencil of a regular grid)."""
+    h = scene.particles.spacing
+    reach = int(np.ceil(scene.bonds.radius / h))
+    p, q = np.meshgrid(np.arange(-reach, reach + 1), np.arange(-reach, reach + 1), indexing="ij")
+    off = np.stack([p.ravel(), q.ravel()], 1) * h
+    r = np.linalg.norm(off, axis=1)
+    keep = (r > 0) & (r < scene.bonds.radius)
+    off, r = jnp.asarray(off[keep]), jnp.asarray(r[keep])
+    w = kernels.bond_weight(scene.kernel, r, scene.horizon, spacing=h) * (h * h * scene.material.thickness)
+    return off, r, w
+
+
+class Correspondence(Material):
+    """Non-ordinary state-based correspondence model (Eq. 51-52):
+    T_ij = ω S_i K_i^{-1} ξ_ij, f_i = Σ_j (T_ij − T_ji) V_j, with F from Eq. 50 and the first
+    Piola-Kirchhoff stress S of small-strain linear elasticity (``law="linear"``) or St Venant-
+    Kirchhoff (``law="svk"``).
+
+    Zero-energy modes are controlled by Silling's (2017) bond-level stabilisation: with
+    z_ij = η_ij − (F_i − I) ξ_ij, an extra force state G_s c ω z_ij / |ξ| (c the bond-based
+    micromodulus of the same E) acts on each bond; it vanishes for affine deformations.
+    ``stabilisation`` is G_s (0 switches it off).
+    """
+
+    symmetric: ClassVar[bool] = False  # the stabilisation force is not an energy gradient
+
+    law: str = eqx.field(static=True)
+    stabilisation: float = eqx.field(static=True)
+
+    def __init__(self, E, nu, density=7850.0, thickness=1.0, plane="plane_stress", law="linear", stabilisation=0.1):
+        _init(self, E, nu, density, thickness, plane)
+        self.law = law
+        self.stabilisation = float(stabilisation)
+
+    def __check_init__(self):
+        choice("law", self.law, ("linear", "svk"))
+        positive("stabilisation", self.stabilisation, allow_zero=True)
+
+    def bond_data(self, scene: Scene):
+        self.check_scene(scene)
+        bonds = scene.bonds
+        w = scene.influence()
+        K = operators.shape_tensor(w, bonds, scene.particles.volume)
+        c = micromodulus(self.E, self.thickness, scene.horizon, self.plane, scene.kernel)
+        return w, jnp.linalg.inv(K), c
+
+    def stress(self, F):
+        """First Piola-Kirchhoff stress [Pa] for deformation gradients F (N, d, d)."""
+        d = self.dim
+        C = elasticity_tensor(self.E, self.nu, self.plane, d)
+        eye = jnp.eye(d)
+        if self.law == "linear":
+            eps = 0.5 * (F + jnp.swapaxes(F, -1, -2)) - eye
+            return jnp.einsum("abcd,ncd->nab", C, eps)
+        green = 0.5 * (jnp.swapaxes(F, -1, -2) @ F - eye)
+        return F @ jnp.einsum("abcd,ncd->nab", C, green)
+
+    def force_density(self, u, scene: Scene, data=None):
+        w, Kinv, c = self.bond_data(scene) if data is None else data
+        bonds, vol = scene.bonds, scene.particles.volume
+        wv = w * bonds.neighbour(vol)
+        eta = bonds.difference(u)
+        H = jnp.einsum("nk,nka,nkb->nab", wv, eta, bonds.xi) @ Kinv  # F − I (Eq. 50)
+        SK = self.stress(H + jnp.eye(self.dim)) @ Kinv
+        T = w[..., None] * jnp.einsum("nab,nkb->nka", SK, bonds.xi)  # T_ij = ω S_i K_i^-1 ξ_ij
+        f = bonds.sum((T - bonds.reverse(T)) * bonds.neighbour(vol)[..., None])
+        if self.stabilisation:
+            z = 2 * eta - jnp.einsum("nab,nkb->nka", H, bonds.xi) - jnp.einsum("nkab,nkb->nka", bonds.neighbour(H), bonds.xi)
+            f = f + bonds.sum((self.stabilisation * c * wv / bonds.length)[..., None] * z)
+        return f
+
+    def bond_stiffness(self, scene: Scene, data):
+        # the bond-based spring of the same E, scaled by 1 + G_s: a stiffness proxy
+        w, _, c = data
+        return (1.0 + self.stabilisation) * c * w / scene.bonds.length
+
+
+MODELS = {"bond": BondBased, "lps": StateBased, "correspondence": Correspondence}

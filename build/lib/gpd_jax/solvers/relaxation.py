@@ -1,0 +1,84 @@
+"""Adaptive dynamic relaxation (Kilic & Madenci 2010), the static method of the seed paper."""
+
+from __future__ import annotations
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+
+from .. import progress as _progress
+from ..equations import internal_force
+from ..scene import Scene
+from ._common import Solution, lifted, load_norm, stiffness_diagonal
+from .static import choose_krylov, krylov_solve, scaled_operator
+
+
+@eqx.filter_jit
+def solve_relaxation(scene: Scene, *, rtol: float = 1e-8, max_steps: int = 200_000, chunk: int = 200,
+                     tangent_rtol: float = 1e-12, progress: bool = False) -> Solution:
+    """Adaptive dynamic relaxation with Δt = 1 and the fictitious diagonal density
+    Λ_ii = ¼ Δt² Σ_j |K_ij| (Gershgorin bound from the bond stiffness, twice the diagonal):
+
+        c^n = 2 sqrt((u^n·K^n u^n)/(u^n·u^n)),  K^n_ii = −(F_i^n − F_i^{n−1}) / (Λ_ii Δt v_i^{n−½}),
+        v^{n+½} = ((2 − c^n Δt) v^{n−½} + 2 Δt F^n / Λ) / (2 + c^n Δt),  u^{n+1} = u^n + Δt v^{n+½},
+
+    with F = V (f_int + b) on free components. Runs ``chunk`` steps per ``lax.scan`` inside a
+    ``lax.while_loop`` until ||F|| / ||F(u_D)|| < ``rtol`` or ``max_steps``. Derivatives come
+    from the equilibrium R(u; θ) = 0 by the implicit function theorem (``lax.custom_root``; each
+    tangent or cotangent is one Krylov solve to ``tangent_rtol``), not from the iterations.
+    ``progress`` (static) reports the iteration count and residual of every chunk to the open
+    :func:`gpd_jax.progress.bar` through ``jax.debug.callback``.
+    """
+    data = scene.material.bond_data(scene)
+    free = ~scene.fixed
+    vol = scene.particles.volume[:, None]
+    lam = jnp.where(free, 0.25 * 2.0 * stiffness_diagonal(scene, data), 1.0)
+    scale = jnp.maximum(load_norm(scene, data), jnp.finfo(lam.dtype).tiny)
+
+    def force(u):
+        return jnp.where(free, vol * (internal_force(scene.constrain(u), scene, data) + scene.body_force), 0.0)
+
+    def step(carry, _):
+        u, v, f_old = carry
+        f = force(u)
+        dv = jnp.where(jnp.abs(v) > 0, v, 1.0)
+        k_local = jnp.where(jnp.abs(v) > 0, -(f - f_old) / (lam * dv), 0.0)
+        num = jnp.sum(u * k_local * u)
+        den = jnp.sum(u * u)
+        c = jnp.where((num > 0) & (den > 0), 2.0 * jnp.sqrt(jnp.where(num > 0, num, 0.0) / jnp.where(den > 0, den, 1.0)), 0.0)
+        c = jnp.minimum(c, 2.0)
+        v_new = ((2.0 - c) * v + 2.0 * f / lam) / (2.0 + c)
+        return (u + v_new, v_new, f), None
+
+    def relax(_, u_start):
+        f0 = force(u_start)
+        v0 = 0.5 * f0 / lam  # v^{1/2} = Δt F^0 / (2Λ)
+        state0 = (u_start + v0, v0, f0, jnp.asarray(1), jnp.asarray(1.0, lam.dtype))  # residual 1 at u_D
+
+        def cond(state):
+            *_, it, res = state
+            return (res > rtol) & (it < max_steps) & jnp.isfinite(res)
+
+        def body(state):
+            u, v, f, it, _ = state
+            (u, v, f), _ = jax.lax.scan(step, (u, v, f), None, length=chunk)
+            res = jnp.linalg.norm(force(u)) / scale
+            if progress:
+                jax.debug.callback(_progress.update, it + chunk, res)
+            return u, v, f, it + chunk, res
+
+        u, v, _, it, res = jax.lax.while_loop(cond, body, state0)
+        return scene.constrain(u), (v, it.astype(res.dtype), res)  # float aux: custom_root needs it
+
+    # the equilibrium R(u; θ) = 0 (prescribed and ghost components pinned by u = constrain(u)),
+    # differentiated implicitly by lax.custom_root: derivatives never see the iterations
+    def equilibrium(u):
+        return jnp.where(free, force(u), u - scene.constrain(u))
+
+    def tangent_solve(g, y):
+        matvec, s = scaled_operator(scene, data, lambda du: -g(du))
+        z, _ = krylov_solve(matvec, -s * y, krylov=choose_krylov(scene, "auto"), rtol=tangent_rtol, max_steps=20_000)
+        return s * z
+
+    u, (v, it, res) = jax.lax.custom_root(equilibrium, lifted(scene), relax, tangent_solve, has_aux=True)
+    return Solution(u=u, v=v, rho=None, iterations=it.astype(int), residual=res, converged=res <= rtol)

@@ -1,0 +1,107 @@
+"""Explicit velocity Verlet time integration of Eq. 85 in ``lax.scan``."""
+
+from __future__ import annotations
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .. import progress as _progress
+from ..equations import State, continuity_kernel, density_rate, internal_force
+from ..scene import Scene
+from ._common import Solution, lifted, load_norm, residual_force
+
+
+@eqx.filter_jit
+def solve_verlet(scene: Scene, dt, steps: int, *, u0=None, v0=None, rho0=None, record_energy: bool = False,
+                 checkpoint_every: int | None = None, progress: bool = False) -> Solution:
+    """Velocity Verlet for ρ0 dv/dt = f_int(u) + b, du/dt = v (and dρ/dt of the continuity
+    equation when the scene switches it on):
+
+        v^{n+½} = v^n + ½ Δt a^n,  u^{n+1} = u^n + Δt v^{n+½},  v^{n+1} = v^{n+½} + ½ Δt a^{n+1}.
+
+    Prescribed components keep their values with zero velocity. The state stops updating at the
+    first non-finite step; ``history["first_bad_step"]`` and ``history["bad_particle"]`` record
+    where (−1 if none). With
+    ``record_energy`` the kinetic and strain energies [J] of every step are returned in
+    ``history`` (strain energy −½ Σ V u·f_int(u), exact for the linear models).
+
+    Reverse-mode derivatives run through the scan with ``jax.checkpoint`` on chunks of
+    ``checkpoint_every`` steps (default ⌈√steps⌉): only the chunk boundaries are stored and each
+    chunk is recomputed once, so memory grows like √steps instead of steps. ``progress``
+    (static) reports the step count after every chunk to the open :func:`gpd_jax.progress.bar`.
+    """
+    material = scene.material
+    data = material.bond_data(scene)
+    vol = scene.particles.volume
+    rho_ref = material.density
+    fixed = scene.fixed
+    u = lifted(scene) if u0 is None else scene.constrain(u0)
+    v = jnp.zeros_like(u) if v0 is None else jnp.where(fixed, 0.0, v0)
+    rho = None
+    omega = None
+    if scene.continuity:
+        rho = jnp.full(vol.shape, rho_ref, u.dtype) if rho0 is None else jnp.asarray(rho0, u.dtype)
+        omega = continuity_kernel(scene)
+
+    def accel(u):
+        f = internal_force(scene.constrain(u), scene, data)
+        return jnp.where(fixed, 0.0, (f + scene.body_force) / rho_ref), f
+
+    def step(carry, n):
+        state, a, bad, where_bad = carry
+        v_half = state.v + 0.5 * dt * a
+        u_new = scene.constrain(state.u + dt * v_half)
+        a_new, f = accel(u_new)
+        v_new = v_half + 0.5 * dt * a_new
+        rho_new = None
+        if scene.continuity:
+            rho_new = state.rho + dt * density_rate(v_half, state.rho, scene, omega)
+        new = State(u_new, v_new, rho_new)
+        row_bad = ~(jnp.all(jnp.isfinite(u_new), axis=1) & jnp.all(jnp.isfinite(v_new), axis=1))
+        finite = ~jnp.any(row_bad)
+        ok = (bad < 0) & finite
+        state = jax.tree.map(lambda a_, b_: jnp.where(ok, a_, b_), new, state)
+        a = jnp.where(ok, a_new, a)
+        first = (bad < 0) & ~finite
+        where_bad = jnp.where(first, jnp.argmax(row_bad), where_bad)
+        bad = jnp.where(first, n, bad)
+        out = None
+        if record_energy:
+            kinetic = 0.5 * jnp.sum(rho_ref * vol[:, None] * state.v**2)
+            strain = -0.5 * jnp.sum(vol[:, None] * state.u * f)
+            out = (kinetic, strain)
+        return (state, a, bad, where_bad), out
+
+    a0, _ = accel(u)
+    carry = (State(u, v, rho), a0, jnp.asarray(-1), jnp.asarray(-1))
+    chunk = max(1, int(np.ceil(np.sqrt(steps)))) if checkpoint_every is None else int(checkpoint_every)
+    n_chunks, rest = divmod(steps, chunk)
+    numbers = jnp.arange(1, steps + 1)
+    def scan_chunk(c, ns):
+        c, out = jax.lax.scan(step, c, ns)
+        if progress:
+            jax.debug.callback(_progress.update, ns[-1])
+        return c, out
+
+    run_chunk = jax.checkpoint(scan_chunk)
+    carry, out = jax.lax.scan(run_chunk, carry, numbers[: n_chunks * chunk].reshape(n_chunks, chunk))
+    out = jax.tree.map(lambda o: o.reshape((n_chunks * chunk,) + o.shape[2:]), out)
+    if rest:
+        carry, tail = jax.lax.scan(step, carry, numbers[n_chunks * chunk :])
+        out = jax.tree.map(lambda a_, b_: jnp.concatenate([a_, b_]), out, tail)
+    state, _, bad, where_bad = carry
+    history = {"first_bad_step": bad, "bad_particle": where_bad}
+    if record_energy:
+        history["kinetic"], history["strain"] = out
+    res = jnp.linalg.norm(residual_force(state.u, scene, data))
+    return Solution(
+        u=state.u,
+        v=state.v,
+        rho=state.rho,
+        iterations=jnp.asarray(steps),
+        residual=res / jnp.maximum(load_norm(scene, data), jnp.finfo(u.dtype).tiny),
+        converged=bad < 0,
+        history=history,
+    )

@@ -1,0 +1,110 @@
+"""The plate-with-hole study of DESIGN.md §5: solve, compare with the FEM reference, report."""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import jax
+import numpy as np
+
+from . import fem, postprocess, scenes
+from .scene import Scene
+from .solvers import Solution, solve
+
+def probe_points(side, radius) -> dict:
+    """The probe points of DESIGN.md §5 [m]."""
+    return {"(0,a/2)": (0, side / 2), "(a/2,a/2)": (side / 2, side / 2), "(r,0)": (radius, 0), "(0,r)": (0, radius), "(a/2,0)": (side / 2, 0)}
+
+
+@dataclass
+class PlateResult:
+    """Everything ``gpd-jax plate-hole`` reports (SI units)."""
+
+    scene: Scene
+    solution: Solution
+    reference: fem.FEMSolution
+    quantities: dict = field(default_factory=dict)
+    u_fem: np.ndarray | None = None
+    stress: np.ndarray | None = None
+
+
+def run_plate(dx=5e-4, m=3.0, model="bond", method="static", nu=None, *, side=0.05, radius=0.005, fem_reference=None,
+              solver_options=None, split_compile=True, **scene_options) -> PlateResult:
+    """Build the reference plate, solve it, and compare with the converged FEM field.
+
+    Reported: ux, uy at the particle nearest each probe point (GPD and FEM at that particle),
+    mean uy of the top row, σyy and
+    Kt = σyy/σ0 at the particle nearest (r, 0) (nonlocal strain, :func:`postprocess.stress`),
+    the relative L2 error of u against FEM at the plate's particles, overall and excluding a
+    band δ wide along the free edges (left, right, hole), wall times (setup, compile, solve),
+    the numbers of particles and bonds. ``split_compile`` solves twice so that the first
+    call's extra time is reported as compile time; otherwise one solve is timed whole.
+    """
+    nu = 1 / 3 if nu is None else nu
+    t0 = time.perf_counter()
+    scene = scenes.plate_with_hole(dx, m, model, nu=nu, side=side, radius=radius, **scene_options)
+    ref = fem_reference or fem.plate_with_hole_fem(side=side, radius=radius, thickness=float(scene.material.thickness),
+                                                   E=float(scene.material.E), nu=nu)
+    setup = time.perf_counter() - t0
+    options = dict(solver_options or {})
+    t0 = time.perf_counter()
+    sol = jax.block_until_ready(solve(scene, method, **options))
+    first = run = time.perf_counter() - t0
+    if split_compile:
+        t0 = time.perf_counter()
+        sol = jax.block_until_ready(solve(scene, method, **options))
+        run = time.perf_counter() - t0
+
+    plate = np.asarray(scene.sets["plate"])
+    x = np.asarray(scene.particles.x)
+    u = np.asarray(sol.u)
+    u_fem = np.zeros_like(u)
+    u_fem[plate] = ref.displacement_at(x[plate])
+    delta = m * dx
+    xp = x[plate]
+    band = (np.abs(xp[:, 0]) > side / 2 - delta) | (np.hypot(xp[:, 0], xp[:, 1]) < radius + delta)
+    diff = u[plate] - u_fem[plate]
+    sigma = np.asarray(postprocess.stress(sol.u, scene))
+    sigma0 = ref.sigma0
+    q = {"particles": int(scene.particles.n), "bonds": int(scene.bonds.n_bonds), "dx": dx, "m": m, "horizon": delta,
+         "model": model, "method": method, "nu": nu}
+    fem_q = ref.quantities()
+    for name, point in probe_points(side, radius).items():  # GPD and FEM at the particle nearest the point
+        i = int(postprocess.nearest(scene, [point], among=plate)[0])
+        q[f"ux{name}"], q[f"uy{name}"] = float(u[i, 0]), float(u[i, 1])
+        q[f"fem_ux{name}"], q[f"fem_uy{name}"] = (float(v) for v in u_fem[i])
+    top = np.asarray(scene.sets["top"])
+    q["mean_uy_top"] = float(u[top, 1].mean())
+    q["fem_mean_uy_top"] = float(u_fem[top, 1].mean())
+    i = int(postprocess.nearest(scene, [(radius, 0.0)], among=plate)[0])
+    q["stress_probe"] = x[i].tolist()
+    q["sigma_yy(r,0)"] = float(sigma[i, 1, 1])
+    q["kt"] = q["sigma_yy(r,0)"] / sigma0
+    q["fem_kt"] = fem_q["kt"]
+    q["fem_kt_at_probe"] = float(ref.stress_at(x[i : i + 1])[0, 1, 1]) / sigma0
+    q["error_l2"] = float(np.linalg.norm(diff) / np.linalg.norm(u_fem[plate]))
+    q["error_l2_interior"] = float(np.linalg.norm(diff[~band]) / np.linalg.norm(u_fem[plate][~band]))
+    q["iterations"] = int(sol.iterations)
+    q["residual"] = float(sol.residual)
+    q["converged"] = bool(sol.converged)
+    q["time_setup_s"] = setup
+    q["time_compile_s"] = max(first - run, 0.0) if split_compile else float("nan")
+    q["time_solve_s"] = run
+    return PlateResult(scene, sol, ref, q, u_fem, sigma)
+
+
+def table(q: dict) -> str:
+    """A short text table of GPD beside FEM."""
+    rows = [f"{'quantity':<16}{'GPD':>14}{'FEM':>14}"]
+    for name in probe_points(1, 1):
+        for c in ("ux", "uy"):
+            rows.append(f"{c + name:<16}{q[c + name]:>14.5e}{q['fem_' + c + name]:>14.5e}")
+    rows.append(f"{'mean uy top':<16}{q['mean_uy_top']:>14.5e}{q['fem_mean_uy_top']:>14.5e}")
+    rows.append(f"{'Kt':<16}{q['kt']:>14.4f}{q['fem_kt']:>14.4f}   (GPD at the particle nearest (r,0), "
+                f"{np.round(q['stress_probe'], 6).tolist()}; FEM there: {q['fem_kt_at_probe']:.4f})")
+    rows.append(f"relative L2 error of u: {100 * q['error_l2']:.3f} % overall, {100 * q['error_l2_interior']:.3f} % away from free edges")
+    rows.append(f"{q['particles']} particles, {q['bonds']} bonds; {q['method']}: {q['iterations']} iterations, "
+                f"residual {q['residual']:.2e}, converged {q['converged']}")
+    rows.append(f"wall time: setup {q['time_setup_s']:.2f} s, compile {q['time_compile_s']:.2f} s, solve {q['time_solve_s']:.2f} s")
+    return "\n".join(rows)
