@@ -64,7 +64,8 @@ SCHEMA = {
                "chunk": ("int", None, (">", 0)), "steps": ("int", None, (">", 0)), "dt": _f(None, (">", 0)),
                "progress": ("bool", None, None)},
     "output": {"dir": ("str", "results", None), "vtu": ("bool", True, None), "json": ("bool", True, None),
-               "png": ("bool", True, None), "compare_fem": ("bool", False, None), "float32": ("bool", False, None)},
+               "png": ("bool", True, None), "compare_fem": ("bool", False, None), "float32": ("bool", False, None),
+               "every": ("int", None, (">", 0))},
 }
 REGION = {"box": {"lower": ("vector", REQUIRED, None), "upper": ("vector", REQUIRED, None)},
           "half_space": {"point": ("vector", REQUIRED, None), "normal": ("vector", REQUIRED, None)}}
@@ -138,6 +139,7 @@ json = true                 # result.json: summary numbers
 png = true                  # displacement.png
 compare_fem = true          # plate_with_hole only: compare with the FEM reference (gpd_jax.fem)
 float32 = false
+# every = 100               # verlet: also write series.xdmf (ParaView time series) every 100 steps
 '''
 
 
@@ -443,7 +445,7 @@ def run(config: dict, *, out=None, progress: bool | None = None, log=print) -> R
     import jax
 
     from . import io, postprocess
-    from .solvers import solve
+    from .solvers import solve, stable_time_step
 
     o = config["output"]
     t0 = time.perf_counter()
@@ -456,7 +458,21 @@ def run(config: dict, *, out=None, progress: bool | None = None, log=print) -> R
     else:
         options["progress"] = progress if progress is not None else options.get("progress", "auto")
     t0 = time.perf_counter()
-    sol = jax.block_until_ready(solve(scene, method, **options))
+    frames, times = [], []
+    if method == "verlet" and o["every"]:  # segments of `every` steps, one frame after each
+        steps, every = options.pop("steps"), o["every"]
+        dt = options.pop("dt", None) or 0.8 * float(stable_time_step(scene))
+        u0 = options.pop("u0", np.zeros(scene.prescribed.shape))
+        state, done = {"u0": u0, "v0": np.zeros_like(u0)}, 0
+        while done < steps:
+            n = min(every, steps - done)
+            sol = solve(scene, method, steps=n, dt=dt, **state, **options)
+            state, done = {"u0": sol.u, "v0": sol.v}, done + n
+            frames.append(io.solution_fields(scene, sol))
+            times.append(done * dt)
+    else:
+        sol = solve(scene, method, **options)
+    sol = jax.block_until_ready(sol)
     wall = time.perf_counter() - t0
     u, x = np.asarray(sol.u), np.asarray(scene.particles.x)
     summary = {"particles": int(scene.particles.n), "bonds": int(scene.bonds.n_bonds), "spacing": scene.particles.spacing,
@@ -487,6 +503,9 @@ def run(config: dict, *, out=None, progress: bool | None = None, log=print) -> R
         files.append(folder / "result.json")
     if o["vtu"]:
         files.append(io.write_vtu(folder / "particles.vtu", x[keep], fields))
+    if frames:
+        files.append(io.write_xdmf_series(folder / "series.xdmf", x[keep], times, [{k: v[keep] for k, v in f.items()}
+                                                                                for f in frames]))
     if o["png"] and x.shape[1] == 2:
         from . import plot
 

@@ -103,3 +103,39 @@ def test_cli_reports_bad_file(tmp_path, capsys):
     assert "does not exist" in capsys.readouterr().err
     with pytest.raises(ValueError, match="section.key=value"):
         scenefile.load(BASE, ["spacing"])
+
+
+def test_verlet_series_output(tmp_path):
+    """[output] every: a Verlet run in segments writes series.xdmf whose last frame is the final state."""
+    from gpd_jax import io
+
+    text = """
+[geometry]
+shape = "box"
+lower = [0.0, 0.0]
+upper = [0.1, 0.02]
+spacing = 0.005
+thickness = 0.01
+[material]
+E = 1e9
+density = 1000.0
+[[dirichlet]]
+half_space = { point = [0.01, 0.0], normal = [-1.0, 0.0] }
+[[load]]
+type = "force"
+box = { lower = [0.095, 0.0], upper = [0.1, 0.02] }
+force = [100.0, 0.0]
+[solver]
+method = "verlet"
+steps = 20
+[output]
+every = 10
+png = false
+"""
+    result = scenefile.run(scenefile.load(text), out=tmp_path, progress=False, log=lambda *a: None)
+    assert result.summary["iterations"] == 10  # the last segment's steps
+    points, times, frames = io.read_xdmf_series(tmp_path / "series.xdmf")
+    assert len(frames) == 2 and np.all(np.diff(times) > 0)
+    assert times[-1] / times[0] == pytest.approx(2.0)
+    np.testing.assert_allclose(frames[-1]["u"][:, :2], np.asarray(result.solution.u), rtol=1e-12)
+    assert np.abs(frames[-1]["u"]).max() > np.abs(frames[0]["u"]).max() > 0
