@@ -134,7 +134,7 @@ png = false
 """
     result = scenefile.run(scenefile.load(text), out=tmp_path, progress=False, log=lambda *a: None)
     assert result.summary["iterations"] == 10  # the last segment's steps
-    points, times, frames = io.read_xdmf_series(tmp_path / "series.xdmf")
+    _, times, frames = io.read_xdmf_series(tmp_path / "series.xdmf")
     assert len(frames) == 2 and np.all(np.diff(times) > 0)
     assert times[-1] / times[0] == pytest.approx(2.0)
     np.testing.assert_allclose(frames[-1]["u"][:, :2], np.asarray(result.solution.u), rtol=1e-12)
