@@ -19,7 +19,8 @@ def _plate_hole(args) -> int:
 
     from . import io, plot, study
 
-    result = study.run_plate(dx=args.dx, m=args.m, model=args.model, method=args.method, nu=args.nu)
+    options = {"progress": False if args.quiet else "auto"} if args.method == "relaxation" else None
+    result = study.run_plate(dx=args.dx, m=args.m, model=args.model, method=args.method, nu=args.nu, solver_options=options)
     q = result.quantities
     print(study.table(q))
     if not q["converged"]:
@@ -68,9 +69,38 @@ def _calibrate(args) -> int:
               f"batched curve ({len(h['horizons'])} horizons) minimum {h['curve_argmin'] / args.dx:.4f} Δx (misfit {h['curve_min']:.4e}); "
               f"fitted {h['fitted'] / args.dx:.4f} Δx (misfit {h['fitted_misfit']:.4e})")
     (out / "calibration.json").write_text(json.dumps(r, indent=2))
-    plot.loss_curve(r["loss"], r["grad_norm"], title=f"calibration of {', '.join(params)} to FEM").savefig(out / "loss.png", dpi=120)
+    plot.loss_curve(r["loss"], grad_norm=r["grad_norm"], title=f"calibration of {', '.join(params)} to FEM").savefig(out / "loss.png", dpi=120)
     print(f"wrote {out / 'calibration.json'}, {out / 'loss.png'}")
     return 0
+
+
+def _run(args) -> int:
+    """``gpd-jax run scene.toml``: solve a scene file (gpd_jax.scenefile)."""
+    import logging
+
+    from . import scenefile
+
+    if args.print_default:
+        print(scenefile.DEFAULT, end="")
+        return 0
+    if args.scene is None:
+        print("gpd-jax run: give a scene file (or --print-default for a commented example)", file=sys.stderr)
+        return 2
+    logging.basicConfig(level=logging.WARNING if args.quiet else logging.INFO, format="%(message)s")
+    try:
+        config = scenefile.load(args.scene, args.set or ())
+    except (ValueError, FileNotFoundError) as e:
+        print(f"gpd-jax run: {args.scene}: {e}", file=sys.stderr)
+        return 2
+    import jax
+
+    jax.config.update("jax_enable_x64", not config["output"]["float32"])
+    import matplotlib
+
+    matplotlib.use("Agg")
+    progress = False if args.quiet else None
+    result = scenefile.run(config, out=args.out, progress=progress, log=(lambda *a: None) if args.quiet else print)
+    return 0 if result.summary["converged"] else 2
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -84,6 +114,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--nu", type=float, default=None, help="Poisson ratio (default 1/3; bond-based requires 1/3)")
     p.add_argument("--out", default="results", help="output folder (default ./results)")
     p.add_argument("--float32", action="store_true", help="compute in float32 (default float64)")
+    p.add_argument("--quiet", action="store_true", help="no progress bar (relaxation)")
     p.set_defaults(run=_plate_hole)
     c = sub.add_parser("calibrate", help="fit E, ν (and the horizon) of the plate with a hole to the FEM field (issue 4)")
     c.add_argument("--dx", type=float, default=5e-4, help="particle spacing [m] (default 5e-4)")
@@ -97,6 +128,13 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--steps", type=int, default=100, help="at most this many optimiser steps (default 100)")
     c.add_argument("--out", default="results", help="output folder (default ./results)")
     c.set_defaults(run=_calibrate)
+    r = sub.add_parser("run", help="solve a scene file (TOML); --print-default prints a commented example")
+    r.add_argument("scene", nargs="?", help="the scene file (.toml)")
+    r.add_argument("--print-default", action="store_true", help="print a complete commented scene file and exit")
+    r.add_argument("--set", action="append", metavar="SECTION.KEY=VALUE", help="override a key (repeatable)")
+    r.add_argument("--out", default=None, help="output folder (default: the file's output.dir)")
+    r.add_argument("--quiet", action="store_true", help="no progress bar, no summary")
+    r.set_defaults(run=_run)
     return parser
 
 
