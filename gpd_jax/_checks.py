@@ -46,10 +46,44 @@ def finite_array(name: str, value) -> None:
     bad = ~np.isfinite(a)
     if bad.any():
         where = tuple(int(i) for i in np.argwhere(bad)[0])
-        raise ValueError(f"{name} must be finite; entry {where} is {a[where]!r}")
+        raise ValueError(f"{name} must be finite; entry {where} is {a[where].item()!r}")
 
 
 def choice(name: str, value, allowed) -> None:
     """Raise ValueError unless ``value`` is one of ``allowed``."""
     if value not in allowed:
         raise ValueError(f"unknown {name} {value!r}; allowed: {', '.join(map(repr, allowed))}")
+
+
+def positive_int(name: str, value, *, allow_none: bool = False) -> None:
+    """Raise ValueError (TypeError for a non-integer) unless ``value`` is an integer >= 1."""
+    if value is None and allow_none:
+        return
+    if isinstance(value, bool) or not isinstance(value, int | np.integer):
+        raise TypeError(f"{name} must be an int >= 1; got {value!r} of type {type(value).__name__}")
+    if value < 1:
+        raise ValueError(f"{name} must be a positive integer; got {value!r}")
+
+
+FLOAT_DTYPES = ("float32", "float64")
+
+
+def float_dtype(name: str, dtype):
+    """The NumPy dtype of ``dtype`` (None: JAX's default float), or ValueError unless it is
+    float32 or float64."""
+    if dtype is None:
+        return np.dtype(jax.numpy.asarray(0.0).dtype)
+    try:
+        dt = np.dtype(dtype)
+    except TypeError:
+        dt = None
+    if dt is None or dt.name not in FLOAT_DTYPES:
+        raise ValueError(f"{name} must be one of {', '.join(map(repr, FLOAT_DTYPES))}; got {dtype!r}")
+    return dt
+
+
+def shape(name: str, value, expected: tuple) -> None:
+    """Raise ValueError unless ``value`` has the shape ``expected``."""
+    got = np.shape(value)
+    if got != tuple(expected):
+        raise ValueError(f"{name} must have shape {tuple(expected)}; got {got}")

@@ -7,7 +7,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
 
-from ._checks import finite_array, is_concrete, positive
+from ._checks import finite_array, float_dtype, is_concrete, positive
 
 
 class Particles(eqx.Module):
@@ -84,6 +84,7 @@ def grid(lower, upper, spacing, *, thickness: float | None = None, dtype=None) -
     Each particle's volume is its cell's measure spacing^d; in 2-D a ``thickness`` [m] turns the
     area into a volume (spacing^2 * thickness).
     """
+    dtype = float_dtype("dtype", dtype)
     x = grid_points(lower, upper, spacing)
     cell = spacing ** x.shape[1]
     if thickness is not None:
@@ -91,7 +92,6 @@ def grid(lower, upper, spacing, *, thickness: float | None = None, dtype=None) -
         if x.shape[1] != 2:
             raise ValueError(f"thickness applies to 2-D grids only; got a {x.shape[1]}-D grid")
         cell *= thickness
-    dtype = dtype or jnp.asarray(0.0).dtype
     return Particles(jnp.asarray(x, dtype), jnp.full(x.shape[0], cell, dtype), spacing)
 
 
@@ -116,6 +116,7 @@ def plate_with_hole(
     plate), ``"left"``/``"right"`` (first and last columns), ``"hole"`` (particles within one
     spacing of the hole's edge).
     """
+    dtype = float_dtype("dtype", dtype)
     for name, v in (("side", side), ("radius", radius), ("spacing", spacing), ("thickness", thickness)):
         positive(name, v)
     positive("clamp_layer", clamp_layer, allow_zero=True)
@@ -135,6 +136,5 @@ def plate_with_hole(
         "right": np.flatnonzero(in_plate & (x[:, 0] > half - spacing)),
         "hole": np.flatnonzero(np.hypot(x[:, 0], x[:, 1]) < radius + spacing),
     }
-    dtype = dtype or jnp.asarray(0.0).dtype
     particles = Particles(jnp.asarray(x, dtype), jnp.full(x.shape[0], spacing**2 * thickness, dtype), spacing)
     return particles, sets

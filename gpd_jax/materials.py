@@ -85,6 +85,13 @@ class Material(eqx.Module):
                 f"material plane={self.plane!r} needs {self.dim}-D particles; the scene's particles are {scene.particles.dim}-D"
             )
 
+    def data_checks(self, scene: Scene, data) -> list:
+        """Checks of the bond data that depend on values: a list of (bad (N,) bool, message).
+        The solvers run them on the host before tracing (naming the particles) or, when the
+        scene is traced, inside jit with ``eqx.error_if`` (``solve(..., checks=False)`` skips
+        them). None by default."""
+        return []
+
     @abc.abstractmethod
     def bond_data(self, scene: Scene):
         """Bond quantities constant during a solve (a pytree of arrays)."""
@@ -337,6 +344,13 @@ class Correspondence(Material):
         K = operators.shape_tensor(w, bonds, scene.particles.volume)
         c = micromodulus(self.E, self.thickness, scene.horizon, self.plane, scene.kernel)
         return w, jnp.linalg.inv(K), c
+
+    def data_checks(self, scene: Scene, data):
+        """K_i must be well conditioned (:func:`~gpd_jax.operators.shape_tensor_condition` <=
+        :data:`~gpd_jax.operators.MAX_CONDITION`)."""
+        cond = operators.shape_tensor_condition(operators.shape_tensor(data[0], scene.bonds, scene.particles.volume))
+        return [(~(cond <= operators.MAX_CONDITION), "the shape tensor K_i is singular or ill-conditioned "
+                 f"(condition number > max_condition = {operators.MAX_CONDITION:.3g})")]
 
     def stress(self, F):
         """First Piola-Kirchhoff stress [Pa] for deformation gradients F (N, d, d)."""

@@ -8,7 +8,7 @@ import numpy as np
 from jaxtyping import Array, Bool, Float, Int
 from scipy.spatial import cKDTree
 
-from ._checks import positive
+from ._checks import positive, positive_int
 from .bonds import Bonds
 from .geometry import Particles
 
@@ -108,6 +108,7 @@ def build(
             f"(e.g. {shown}); increase horizon_max or remove them"
         )
     k_max = int(counts.max())
+    positive_int("capacity", capacity, allow_none=True)
     if capacity is None:
         capacity = k_max
     elif capacity < k_max:

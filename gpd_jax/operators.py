@@ -10,7 +10,9 @@ stencil. ``omega`` is a vector kernel ω_loc(x_i, x_j) on bonds (N, K, d), antis
 from __future__ import annotations
 
 import equinox as eqx
+import jax
 import jax.numpy as jnp
+import numpy as np
 from jaxtyping import Array, Float
 
 from . import kernels
@@ -129,6 +131,54 @@ def shape_tensor(influence, bonds: Bonds, volume) -> Float[Array, "N d d"]:
     xi = bonds.xi
     w = influence * bonds.neighbour(volume)
     return bonds.sum(w[..., None, None] * xi[..., :, None] * xi[..., None, :])
+
+
+#: largest condition number λ_max/λ_min of a shape tensor K_i accepted by the solvers and by
+#: :func:`check_shape_tensors` (refused beyond it, never regularised)
+MAX_CONDITION = 1e6
+
+
+@eqx.filter_jit
+def shape_tensor_condition(shape) -> Float[Array, " N"]:
+    """Condition number λ_max/λ_min of every shape tensor K_i (symmetric positive semi-definite,
+    (N, d, d) from :func:`shape_tensor`); inf where K_i is singular (λ_min <= 0) or not finite.
+
+    A regular interior neighbourhood gives 1; a corner of a grid at m = δ/Δx = 1.5 gives about 2.
+    K_i is singular when the neighbours of i are collinear (or coplanar in 3-D), e.g. for a single
+    row of particles, and ill-conditioned when they nearly are.
+    """
+    lam = jnp.linalg.eigvalsh(shape)
+    lo, hi = lam[..., 0], lam[..., -1]
+    cond = hi / jnp.where(lo > 0, lo, 1.0)
+    return jnp.where((lo > 0) & jnp.isfinite(cond), cond, jnp.inf)
+
+
+def check_shape_tensors(shape, x=None, max_condition: float = MAX_CONDITION) -> None:
+    """Raise ValueError naming the particles whose shape tensor K_i is singular or has a
+    condition number above ``max_condition`` (host side; needs concrete values). Such particles
+    have too few, or nearly collinear, neighbours: raise the horizon ratio m = δ/Δx, or remove
+    them. gpd-jax refuses them rather than regularising K (a pseudo-inverse would silently drop
+    the deformation along the missing directions)."""
+    cond = np.asarray(shape_tensor_condition(shape))
+    bad = np.flatnonzero(~(cond <= max_condition))
+    if bad.size:
+        where = [f"{i}" + ("" if x is None else f" at {np.asarray(x[i]).tolist()}") + f" (cond {cond[i]:.3g})" for i in bad[:5]]
+        raise ValueError(
+            f"the shape tensor K_i is singular or ill-conditioned (condition number > max_condition = {max_condition:.3g}) "
+            f"at {bad.size} particle(s), e.g. particle {', '.join(where)}; their neighbours are (nearly) collinear: "
+            "increase the horizon ratio m = δ/Δx or remove these particles"
+        )
+
+
+def error_if_ill_conditioned(x, shape, max_condition: float = MAX_CONDITION):
+    """``x`` unchanged, with an in-jit check (``eqx.error_if``) that every K_i has a condition
+    number <= ``max_condition``; works under jit, vmap and autodiff."""
+    cond = jax.lax.stop_gradient(shape_tensor_condition(shape))
+    return eqx.error_if(
+        x, jnp.any(~(cond <= max_condition)),
+        f"a shape tensor K_i is singular or ill-conditioned (condition number > {max_condition:.3g}); "
+        "call gpd_jax.operators.check_shape_tensors outside jit to see which particles",
+    )
 
 
 @eqx.filter_jit

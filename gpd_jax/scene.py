@@ -131,7 +131,13 @@ class Scene(eqx.Module):
             if any(c < 0 or c >= d for c in comps):
                 raise ValueError(f"dirichlet[{k}].components must lie in [0, {d - 1}]; got {comps}")
             finite_array(f"dirichlet[{k}].value", bc.value)
-            value = np.broadcast_to(np.asarray(bc.value, float), (idx.size, d))
+            try:
+                value = np.broadcast_to(np.asarray(bc.value, float), (idx.size, d))
+            except ValueError:
+                raise ValueError(
+                    f"dirichlet[{k}].value must broadcast to ({idx.size}, {d}) (a (d,) vector or one per particle); "
+                    f"got shape {np.shape(bc.value)}"
+                ) from None
             fixed[np.ix_(idx, comps)] = True
             prescribed[np.ix_(idx, comps)] = value[:, comps]
         source, scale = np.arange(n), np.ones(n)
@@ -147,22 +153,26 @@ class Scene(eqx.Module):
         body = np.zeros((n, d))
         vol = np.asarray(particles.volume)
         for k, load in enumerate(loads):
+            if not isinstance(load, Traction | BodyForce):
+                raise TypeError(f"loads[{k}] must be a BodyForce or a Traction; got {type(load).__name__}")
             idx = _indices(f"loads[{k}].indices", load.indices, n)
             if isinstance(load, Traction):
                 finite_array(f"loads[{k}].traction", load.traction)
                 positive(f"loads[{k}].area", load.area)
                 density = np.asarray(load.traction, float) * load.area / vol[idx].sum()
-            elif isinstance(load, BodyForce):
+            else:
                 finite_array(f"loads[{k}].density", load.density)
                 density = np.asarray(load.density, float)
-            else:
-                raise TypeError(f"loads[{k}] must be a BodyForce or a Traction; got {type(load).__name__}")
             if density.shape != (d,):
                 raise ValueError(f"loads[{k}] must be a vector of shape ({d},); got shape {density.shape}")
             np.add.at(body, idx, density)
         if np.any(fixed & (body != 0)):
             i = int(np.argwhere(fixed & (body != 0))[0, 0])
-            raise ValueError(f"loads act on prescribed displacement components (e.g. particle {i}); a load there has no effect")
+            raise ValueError(
+                f"loads act on prescribed displacement components (e.g. particle {i}, components "
+                f"{np.flatnonzero(fixed[i] & (body[i] != 0)).tolist()}); a load there does no work, so it is refused: "
+                "load only free components (a Dirichlet condition on some components leaves the others free)"
+            )
         self.fixed = jnp.asarray(fixed)
         self.prescribed = jnp.asarray(prescribed, dtype)
         self.body_force = jnp.asarray(body, dtype)

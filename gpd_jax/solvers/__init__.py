@@ -2,39 +2,112 @@
 
 from __future__ import annotations
 
+import warnings
+
+import equinox as eqx
+import jax.numpy as jnp
 import numpy as np
 
-from .._checks import choice, is_concrete, positive
+from .._checks import choice, finite_array, is_concrete, positive, positive_int, shape
 from ..scene import Scene
-from ._common import Solution, report_non_finite, stable_time_step
+from ._common import BlowUpError, Solution, report_non_finite, stable_time_step
 from .relaxation import solve_relaxation
 from .static import solve_static
 from .verlet import solve_verlet
 
 METHODS = ("static", "relaxation", "verlet")
 
+#: the options each method accepts (besides dt, steps, safety, force_dt and checks)
+OPTIONS = {
+    "static": ("rtol", "max_steps", "krylov", "restart"),
+    "relaxation": ("rtol", "max_steps", "chunk", "tangent_rtol"),
+    "verlet": ("u0", "v0", "rho0", "record_energy", "checkpoint_every"),
+}
+
+
+def _check_options(scene: Scene, method: str, options: dict) -> None:
+    allowed = OPTIONS[method]
+    for key in options:
+        if key not in allowed:
+            raise TypeError(f"unknown option {key!r} for method={method!r}; allowed: {', '.join(map(repr, allowed))}")
+    for key in ("rtol", "tangent_rtol"):
+        if key in options:
+            positive(key, options[key])
+    for key in ("max_steps", "chunk", "restart"):
+        if key in options:
+            positive_int(key, options[key])
+    if "checkpoint_every" in options:
+        positive_int("checkpoint_every", options["checkpoint_every"], allow_none=True)
+    if "krylov" in options:
+        choice("krylov", options["krylov"], ("auto", "cg", "bicgstab", "gmres"))
+    n, d = scene.fixed.shape
+    for key, expected in (("u0", (n, d)), ("v0", (n, d)), ("rho0", (n,))):
+        if options.get(key) is not None:
+            shape(key, options[key], expected)
+            finite_array(key, options[key])
+    rho0 = options.get("rho0")
+    if rho0 is not None and is_concrete(rho0) and not np.all(np.asarray(rho0) > 0):
+        i = int(np.argmin(np.asarray(rho0)))
+        raise ValueError(f"rho0 must be > 0 for every particle; particle {i} has rho0 = {float(np.asarray(rho0)[i])!r}")
+
+
+@eqx.filter_jit
+def _data_checks(scene: Scene):
+    return scene.material.data_checks(scene, scene.material.bond_data(scene))
+
+
+def _host_data_checks(scene: Scene) -> None:
+    """Run the material's value checks (e.g. shape-tensor conditioning) and name the particles."""
+    x = np.asarray(scene.particles.x)
+    for bad, message in _data_checks(scene):
+        idx = np.flatnonzero(np.asarray(bad))
+        if idx.size:
+            shown = ", ".join(f"{i} at {x[i].tolist()}" for i in idx[:5])
+            raise ValueError(
+                f"{message} at {idx.size} particle(s), e.g. particle {shown}; their neighbours are too few or (nearly) "
+                "collinear: increase the horizon ratio m = δ/Δx or remove these particles"
+            )
+
 
 def solve(scene: Scene, method: str = "static", *, dt=None, steps: int | None = None, safety: float = 0.8,
-          force_dt: bool = False, **options) -> Solution:
+          force_dt: bool = False, checks: bool = True, **options) -> Solution:
     """Solve a scene.
 
     Args:
         scene: the problem.
-        method: "static" (matrix-free Krylov, options ``rtol``, ``max_steps``, ``krylov``),
-            "relaxation" (adaptive dynamic relaxation, options ``rtol``, ``max_steps``, ``chunk``)
-            or "verlet" (explicit dynamics for ``steps`` steps of ``dt`` [s]; default
-            dt = ``safety`` × the stable step; options ``u0``, ``v0``, ``rho0``, ``record_energy``).
+        method: "static" (matrix-free Krylov, options ``rtol``, ``max_steps``, ``krylov``,
+            ``restart``), "relaxation" (adaptive dynamic relaxation, options ``rtol``,
+            ``max_steps``, ``chunk``, ``tangent_rtol``) or "verlet" (explicit dynamics for
+            ``steps`` steps of ``dt`` [s]; default dt = ``safety`` × the stable step; options
+            ``u0``, ``v0``, ``rho0``, ``record_energy``, ``checkpoint_every``).
         force_dt: allow a ``dt`` above the stable time step of :func:`stable_time_step`.
+        checks: the one switch of the value checks (default on). The arguments themselves are
+            always validated before tracing (ValueError/TypeError naming the parameter). With
+            ``checks=True``, checks that need the numbers — a singular or ill-conditioned shape
+            tensor, a non-finite or exploding state, a ``dt`` above the stable step — run on the
+            host with detailed messages when the scene is concrete, and inside the compiled
+            solve with ``eqx.error_if`` when it is traced (under ``jax.jit``, ``jax.vmap`` or
+            ``jax.grad``); there a failed check raises equinox's runtime error (set
+            ``EQX_ON_ERROR`` to change how). ``checks=False`` compiles none of them: a blown-up
+            run then returns its last finite state with ``converged=False`` and
+            ``history["first_bad_step"]``.
 
-    Non-finite results raise FloatingPointError naming the step (Verlet) and the particle.
+    Raises :class:`BlowUpError` (a FloatingPointError) naming the step or iteration and the
+    particle, with its position, when a Verlet or relaxation run blows up (non-finite, or the
+    relaxation residual grows 1e8-fold); its ``solution`` attribute holds the last finite state.
+    Warns (RuntimeWarning) when an iterative solve stops without reaching ``rtol``, in
+    particular when float32 cannot reach it.
     """
     choice("method", method, METHODS)
-    if "krylov" in options:
-        choice("krylov", options["krylov"], ("auto", "cg", "bicgstab", "gmres"))
     if not isinstance(scene, Scene):
         raise TypeError(f"scene must be a gpd_jax.Scene; got {type(scene).__name__}")
+    _check_options(scene, method, options)
+    concrete = is_concrete(scene, dt, options)
+    if checks and concrete:
+        _host_data_checks(scene)
+    in_jit = bool(checks) and not concrete
     if method == "verlet":
-        if steps is None or int(steps) < 1:
+        if steps is None or isinstance(steps, bool) or not isinstance(steps, int | np.integer) or int(steps) < 1:
             raise ValueError(f"steps must be a positive integer for method='verlet'; got {steps!r}")
         positive("safety", safety)
         stable = stable_time_step(scene)
@@ -47,21 +120,42 @@ def solve(scene: Scene, method: str = "static", *, dt=None, steps: int | None = 
                     f"dt = {float(dt):.4g} s exceeds the stable time step {float(stable):.4g} s (Silling & Askari 2005); "
                     "lower dt or pass force_dt=True"
                 )
-        sol = solve_verlet(scene, dt, int(steps), **options)
-        if is_concrete(sol.u) and int(sol.history["first_bad_step"]) >= 0:
+        sol = solve_verlet(scene, dt, int(steps), checks=in_jit, check_dt=in_jit and not force_dt, **options)
+        if checks and is_concrete(sol.u) and int(sol.history["first_bad_step"]) >= 0:
             i = int(sol.history["bad_particle"])
-            raise FloatingPointError(
+            raise BlowUpError(
                 f"the Verlet run blew up at step {int(sol.history['first_bad_step'])}: particle {i} at "
                 f"x = {np.asarray(scene.particles.x[i]).tolist()} became non-finite (dt = {float(dt):.4g} s, "
-                f"stable step {float(stable):.4g} s); the solution holds the last finite state"
+                f"stable step {float(stable):.4g} s); the solution holds the last finite state",
+                sol,
             )
     elif method == "relaxation":
-        sol = solve_relaxation(scene, **options)
+        sol = solve_relaxation(scene, checks=in_jit, **options)
+        if checks and is_concrete(sol.u) and int(sol.history["first_bad_step"]) >= 0:
+            i = int(sol.history["bad_particle"])
+            raise BlowUpError(
+                f"the relaxation blew up in the {options.get('chunk', 200)} iterations up to iteration "
+                f"{int(sol.history['first_bad_step'])}: particle {i} at x = {np.asarray(scene.particles.x[i]).tolist()} "
+                "had a non-finite or exploding (residual > 1e8 × the initial one) state; the solution holds the last "
+                "finite state (check the material parameters and the boundary conditions)",
+                sol,
+            )
     else:
-        sol = solve_static(scene, **options)
-    if is_concrete(sol.u):
+        sol = solve_static(scene, checks=in_jit, **options)
+    if checks and is_concrete(sol.u):
         report_non_finite(sol.u, scene, sol.iterations if method == "relaxation" else None)
+        if method != "verlet" and not bool(sol.converged):
+            rtol = options.get("rtol", 1e-8)
+            eps = float(jnp.finfo(sol.u.dtype).eps)
+            hint = (f"; {sol.u.dtype} (machine epsilon {eps:.2g}) cannot reach rtol = {rtol:.2g}: use float64 "
+                    "(jax_enable_x64) or a larger rtol") if rtol < 1e3 * eps else "; raise max_steps"
+            warnings.warn(
+                f"the {method} solve stopped after {int(sol.iterations)} iterations at relative residual "
+                f"{float(sol.residual):.3g} without reaching rtol = {rtol:.2g}{hint}",
+                RuntimeWarning,
+                stacklevel=2,
+            )
     return sol
 
 
-__all__ = ["Solution", "solve", "stable_time_step", "METHODS"]
+__all__ = ["BlowUpError", "METHODS", "OPTIONS", "Solution", "solve", "stable_time_step"]

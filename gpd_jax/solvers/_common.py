@@ -33,6 +33,28 @@ class Solution(eqx.Module):
     history: dict | None = None
 
 
+class BlowUpError(FloatingPointError):
+    """A run blew up; ``solution`` holds the last finite state (and ``history`` says where)."""
+
+    def __init__(self, message: str, solution: Solution | None = None):
+        super().__init__(message)
+        self.solution = solution
+
+
+def in_jit_checks(scene: Scene, data, x):
+    """``x`` with the material's value checks (:meth:`Material.data_checks`) attached by
+    ``eqx.error_if``: they run inside the compiled solve (also under vmap and autodiff)."""
+    for bad, message in scene.material.data_checks(scene, data):
+        x = eqx.error_if(x, jnp.any(bad), message + "; call gpd_jax.solve outside jit to see the particles")
+    return x
+
+
+def error_if_not_finite(x, what: str):
+    """``x`` with an in-jit check that every entry is finite."""
+    return eqx.error_if(x, ~jnp.all(jnp.isfinite(x)), f"{what} is not finite; call gpd_jax.solve outside jit "
+                        "to see the step and the particle")
+
+
 def lifted(scene: Scene):
     """Displacements that satisfy the Dirichlet (and ghost) conditions and are 0 elsewhere."""
     return scene.constrain(jnp.zeros_like(scene.prescribed))

@@ -8,13 +8,16 @@ import jax.numpy as jnp
 
 from ..equations import internal_force
 from ..scene import Scene
-from ._common import Solution, lifted, load_norm, stiffness_diagonal
+from ._common import Solution, in_jit_checks, lifted, load_norm, stiffness_diagonal
+
+#: a relaxation whose residual exceeds this multiple of the initial one is exploding
+EXPLODE = 1e8
 from .static import choose_krylov, krylov_solve, scaled_operator
 
 
 @eqx.filter_jit
 def solve_relaxation(scene: Scene, *, rtol: float = 1e-8, max_steps: int = 200_000, chunk: int = 200,
-                     tangent_rtol: float = 1e-12) -> Solution:
+                     tangent_rtol: float = 1e-12, checks: bool = False) -> Solution:
     """Adaptive dynamic relaxation with Δt = 1 and the fictitious diagonal density
     Λ_ii = ¼ Δt² Σ_j |K_ij| (Gershgorin bound from the bond stiffness, twice the diagonal):
 
@@ -25,8 +28,16 @@ def solve_relaxation(scene: Scene, *, rtol: float = 1e-8, max_steps: int = 200_0
     ``lax.while_loop`` until ||F|| / ||F(u_D)|| < ``rtol`` or ``max_steps``. Derivatives come
     from the equilibrium R(u; θ) = 0 by the implicit function theorem (``lax.custom_root``; each
     tangent or cotangent is one Krylov solve to ``tangent_rtol``), not from the iterations.
+
+    Blow-up: a chunk that ends in a non-finite state, or with ||F|| > ``EXPLODE`` (1e8) times
+    the initial ||F(u_D)||, is discarded and stops the loop; ``history["first_bad_step"]`` is
+    the iteration at the end of that chunk and ``history["bad_particle"]`` the first non-finite
+    particle (or the one with the largest force), −1 when none. ``checks`` compiles the in-jit
+    checks of :func:`gpd_jax.solve` (material data; an error on blow-up).
     """
     data = scene.material.bond_data(scene)
+    if checks:
+        data = in_jit_checks(scene, data, data)
     free = ~scene.fixed
     vol = scene.particles.volume[:, None]
     lam = jnp.where(free, 0.25 * 2.0 * stiffness_diagonal(scene, data), 1.0)
@@ -50,19 +61,28 @@ def solve_relaxation(scene: Scene, *, rtol: float = 1e-8, max_steps: int = 200_0
     def relax(_, u_start):
         f0 = force(u_start)
         v0 = 0.5 * f0 / lam  # v^{1/2} = Δt F^0 / (2Λ)
-        state0 = (u_start + v0, v0, f0, jnp.asarray(1), jnp.asarray(1.0, lam.dtype))  # residual 1 at u_D
+        minus = jnp.asarray(-1.0, lam.dtype)
+        state0 = (u_start + v0, v0, f0, jnp.asarray(1), jnp.asarray(1.0, lam.dtype), minus, minus)  # residual 1 at u_D
 
         def cond(state):
-            *_, it, res = state
-            return (res > rtol) & (it < max_steps) & jnp.isfinite(res)
+            *_, it, res, bad, _ = state
+            return (res > rtol) & (it < max_steps) & (bad < 0)
 
         def body(state):
-            u, v, f, it, _ = state
-            (u, v, f), _ = jax.lax.scan(step, (u, v, f), None, length=chunk)
-            return u, v, f, it + chunk, jnp.linalg.norm(force(u)) / scale
+            u, v, f, it, res, _, _ = state
+            (u1, v1, f1), _ = jax.lax.scan(step, (u, v, f), None, length=chunk)
+            f_end = force(u1)
+            res1 = jnp.linalg.norm(f_end) / scale
+            rows = ~(jnp.all(jnp.isfinite(u1), 1) & jnp.all(jnp.isfinite(v1), 1) & jnp.all(jnp.isfinite(f_end), 1))
+            ok = ~jnp.any(rows) & (res1 <= EXPLODE)  # also False for a NaN residual
+            particle = jnp.where(jnp.any(rows), jnp.argmax(rows), jnp.argmax(jnp.sum(f_end**2, 1)))
+            keep = lambda new, old: jnp.where(ok, new, old)  # noqa: E731
+            bad = jnp.where(ok, -1.0, (it + chunk).astype(res.dtype))
+            return keep(u1, u), keep(v1, v), keep(f1, f), keep(it + chunk, it), keep(res1, res), bad, \
+                jnp.where(ok, -1.0, particle.astype(res.dtype))
 
-        u, v, _, it, res = jax.lax.while_loop(cond, body, state0)
-        return scene.constrain(u), (v, it.astype(res.dtype), res)  # float aux: custom_root needs it
+        u, v, _, it, res, bad, particle = jax.lax.while_loop(cond, body, state0)
+        return scene.constrain(u), (v, it.astype(res.dtype), res, bad, particle)  # float aux: custom_root needs it
 
     # the equilibrium R(u; θ) = 0 (prescribed and ghost components pinned by u = constrain(u)),
     # differentiated implicitly by lax.custom_root: derivatives never see the iterations
@@ -74,5 +94,10 @@ def solve_relaxation(scene: Scene, *, rtol: float = 1e-8, max_steps: int = 200_0
         z, _ = krylov_solve(matvec, -s * y, krylov=choose_krylov(scene, "auto"), rtol=tangent_rtol, max_steps=20_000)
         return s * z
 
-    u, (v, it, res) = jax.lax.custom_root(equilibrium, lifted(scene), relax, tangent_solve, has_aux=True)
-    return Solution(u=u, v=v, rho=None, iterations=it.astype(int), residual=res, converged=res <= rtol)
+    u, (v, it, res, bad, particle) = jax.lax.custom_root(equilibrium, lifted(scene), relax, tangent_solve, has_aux=True)
+    if checks:
+        u = eqx.error_if(u, bad >= 0, "the relaxation blew up (a non-finite or exploding state); call gpd_jax.solve "
+                         "outside jit to see the iteration and the particle")
+    history = {"first_bad_step": bad.astype(int), "bad_particle": particle.astype(int)}
+    return Solution(u=u, v=v, rho=None, iterations=it.astype(int), residual=res, converged=(res <= rtol) & (bad < 0),
+                    history=history)

@@ -9,7 +9,7 @@ import lineax as lx
 
 from ..equations import internal_force
 from ..scene import Scene
-from ._common import Solution, lifted, load_norm, residual_force, stiffness_diagonal
+from ._common import Solution, error_if_not_finite, in_jit_checks, lifted, load_norm, residual_force, stiffness_diagonal
 
 
 def krylov_solve(matvec, b, *, krylov: str, rtol: float, max_steps: int, restart: int = 100):
@@ -61,7 +61,8 @@ def scaled_operator(scene: Scene, data, linear):
 
 
 @eqx.filter_jit
-def solve_static(scene: Scene, *, rtol: float = 1e-8, max_steps: int = 20_000, krylov: str = "auto", restart: int = 100) -> Solution:
+def solve_static(scene: Scene, *, rtol: float = 1e-8, max_steps: int = 20_000, krylov: str = "auto", restart: int = 100,
+                 checks: bool = False) -> Solution:
     """Solve −V ∂f/∂u · δu = V (f_int(u_D) + b) on the free components, u = u_D + δu.
 
     The operator is ``jax.linearize`` of the internal force at the Dirichlet lift u_D (exact for
@@ -69,9 +70,12 @@ def solve_static(scene: Scene, *, rtol: float = 1e-8, max_steps: int = 20_000, k
     (equivalent to Jacobi-preconditioned Krylov); ``rtol`` bounds ||D^{-1/2} r|| / ||D^{-1/2} b||.
     ``krylov``: "cg", "bicgstab", "gmres" (restarted every ``restart`` iterations) or "auto"
     (:func:`choose_krylov`). Differentiable with respect to every float leaf of the scene by the
-    implicit function theorem (:func:`krylov_solve`): no iteration is stored.
+    implicit function theorem (:func:`krylov_solve`): no iteration is stored. ``checks``
+    compiles the in-jit checks (material data, finite result) of :func:`gpd_jax.solve`.
     """
     data = scene.material.bond_data(scene)
+    if checks:
+        data = in_jit_checks(scene, data, data)
     u_d = lifted(scene)
     vol = scene.particles.volume[:, None]
     _, f_lin = jax.linearize(lambda u: internal_force(scene.constrain(u), scene, data), u_d)
@@ -79,5 +83,7 @@ def solve_static(scene: Scene, *, rtol: float = 1e-8, max_steps: int = 20_000, k
     b = s * residual_force(u_d, scene, data)
     z, (steps, result) = krylov_solve(matvec, b, krylov=choose_krylov(scene, krylov), rtol=rtol, max_steps=max_steps, restart=restart)
     u = scene.constrain(u_d + jnp.where(~scene.fixed, s * z, 0.0))
+    if checks:
+        u = error_if_not_finite(u, "the static solve's displacement")
     r = jnp.linalg.norm(residual_force(u, scene, data)) / jnp.maximum(load_norm(scene, data), jnp.finfo(u.dtype).tiny)
     return Solution(u=u, v=jnp.zeros_like(u), rho=None, iterations=steps, residual=r, converged=result == lx.RESULTS.successful)

@@ -9,12 +9,12 @@ import numpy as np
 
 from ..equations import State, continuity_kernel, density_rate, internal_force
 from ..scene import Scene
-from ._common import Solution, lifted, load_norm, residual_force
+from ._common import Solution, in_jit_checks, lifted, load_norm, residual_force, stable_time_step
 
 
 @eqx.filter_jit
 def solve_verlet(scene: Scene, dt, steps: int, *, u0=None, v0=None, rho0=None, record_energy: bool = False,
-                 checkpoint_every: int | None = None) -> Solution:
+                 checkpoint_every: int | None = None, checks: bool = False, check_dt: bool = False) -> Solution:
     """Velocity Verlet for ρ0 dv/dt = f_int(u) + b, du/dt = v (and dρ/dt of the continuity
     equation when the scene switches it on):
 
@@ -84,6 +84,9 @@ def solve_verlet(scene: Scene, dt, steps: int, *, u0=None, v0=None, rho0=None, r
         carry, tail = jax.lax.scan(step, carry, numbers[n_chunks * chunk :])
         out = jax.tree.map(lambda a_, b_: jnp.concatenate([a_, b_]), out, tail)
     state, _, bad, where_bad = carry
+    if checks:
+        state = eqx.error_if(state, bad >= 0, "the Verlet run blew up (a non-finite state); call gpd_jax.solve "
+                             "outside jit to see the step and the particle, or lower dt")
     history = {"first_bad_step": bad, "bad_particle": where_bad}
     if record_energy:
         history["kinetic"], history["strain"] = out
