@@ -144,6 +144,9 @@ def solve(scene: Scene, method: str = "static", *, dt=None, steps: int | None = 
         sol = solve_static(scene, checks=in_jit, **options)
     if checks and is_concrete(sol.u):
         report_non_finite(sol.u, scene, sol.iterations if method == "relaxation" else None)
+        if not np.isfinite(float(sol.residual)):
+            raise FloatingPointError(f"the {method} solve's residual is not finite ({float(sol.residual)}): a non-finite load, "
+                                     "prescribed value or material parameter")
         if method != "verlet" and not bool(sol.converged):
             rtol = options.get("rtol", 1e-8)
             eps = float(jnp.finfo(sol.u.dtype).eps)

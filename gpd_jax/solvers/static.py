@@ -83,7 +83,9 @@ def solve_static(scene: Scene, *, rtol: float = 1e-8, max_steps: int = 20_000, k
     b = s * residual_force(u_d, scene, data)
     z, (steps, result) = krylov_solve(matvec, b, krylov=choose_krylov(scene, krylov), rtol=rtol, max_steps=max_steps, restart=restart)
     u = scene.constrain(u_d + jnp.where(~scene.fixed, s * z, 0.0))
-    if checks:
-        u = error_if_not_finite(u, "the static solve's displacement")
     r = jnp.linalg.norm(residual_force(u, scene, data)) / jnp.maximum(load_norm(scene, data), jnp.finfo(u.dtype).tiny)
+    if checks:  # a NaN load or stiffness can leave u finite (Krylov stops at once) but not the residual
+        u = error_if_not_finite(u, "the static solve's displacement")
+        u = eqx.error_if(u, ~jnp.isfinite(r), "the static solve's residual is not finite (a non-finite load, "
+                         "prescribed value or material parameter)")
     return Solution(u=u, v=jnp.zeros_like(u), rho=None, iterations=steps, residual=r, converged=result == lx.RESULTS.successful)

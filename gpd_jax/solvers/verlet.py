@@ -29,9 +29,20 @@ def solve_verlet(scene: Scene, dt, steps: int, *, u0=None, v0=None, rho0=None, r
     Reverse-mode derivatives run through the scan with ``jax.checkpoint`` on chunks of
     ``checkpoint_every`` steps (default ⌈√steps⌉): only the chunk boundaries are stored and each
     chunk is recomputed once, so memory grows like √steps instead of steps.
+
+    ``checks`` compiles the in-jit checks of :func:`gpd_jax.solve` (material data, and an error
+    if the run blew up); ``check_dt`` an error if ``dt`` exceeds :func:`stable_time_step` (for
+    a traced dt or stiffness, which the host cannot check).
     """
     material = scene.material
     data = material.bond_data(scene)
+    if checks:
+        data = in_jit_checks(scene, data, data)
+    if check_dt:
+        stable = jax.lax.stop_gradient(stable_time_step(scene, data))
+        dt = jnp.asarray(dt, scene.prescribed.dtype)  # error_if needs an array to attach to
+        dt = eqx.error_if(dt, jax.lax.stop_gradient(dt) > stable, "dt exceeds the stable time step of "
+                          "gpd_jax.stable_time_step (Silling & Askari 2005); lower dt or pass force_dt=True")
     vol = scene.particles.volume
     rho_ref = material.density
     fixed = scene.fixed
