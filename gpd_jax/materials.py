@@ -166,7 +166,7 @@ class BondBased(Material):
         choice("surface_correction", self.surface_correction, (None, "energy"))
         choice("calibration", self.calibration, ("continuum", "directional"))
         fixed = 1 / 3 if self.plane == "plane_stress" else 0.25
-        if abs(float(self.nu) - fixed) > 1e-9:
+        if abs(float(self.nu) - fixed) > 1e-6:  # float32 stores 1/3 as 0.33333334
             raise ValueError(
                 f"nu must be {fixed:.6g} for the bond-based model in {self.plane} (bond-based PD has a fixed Poisson ratio); "
                 f"got {float(self.nu)!r}; use StateBased or Correspondence for other values"
@@ -349,8 +349,9 @@ class Correspondence(Material):
         """K_i must be well conditioned (:func:`~gpd_jax.operators.shape_tensor_condition` <=
         :data:`~gpd_jax.operators.MAX_CONDITION`)."""
         cond = operators.shape_tensor_condition(operators.shape_tensor(data[0], scene.bonds, scene.particles.volume))
-        return [(~(cond <= operators.MAX_CONDITION), "the shape tensor K_i is singular or ill-conditioned "
-                 f"(condition number > max_condition = {operators.MAX_CONDITION:.3g})")]
+        message = ("the shape tensor K_i is singular or ill-conditioned "
+                   f"(condition number > max_condition = {operators.MAX_CONDITION:.3g})")
+        return [(~(cond <= operators.MAX_CONDITION), message)]
 
     def stress(self, F):
         """First Piola-Kirchhoff stress [Pa] for deformation gradients F (N, d, d)."""

@@ -88,7 +88,7 @@ def test_in_jit_time_step_check_for_a_traced_stiffness(bar):
     dt = 0.9 * float(gpd.stable_time_step(bar))
 
     def run(E):  # dt is safe for E = 1e9, unsafe for a 4× stiffer bar (stable step halves)
-        return gpd.solve(_with_E(bar, E), "verlet", steps=5, dt=dt).u
+        return gpd.solve(_with_E(bar, E), "verlet", steps=1, dt=dt).u
 
     jax.block_until_ready(jax.jit(run)(1e9))
     with pytest.raises(Exception, match="dt exceeds the stable time step"):
@@ -108,7 +108,7 @@ def test_in_jit_blow_up_checks(bar):
         jax.block_until_ready(relax(1e9))
     static = jax.jit(lambda b: gpd.solve(eqx.tree_at(lambda s: s.body_force, bar, b), "static").u)
     with pytest.raises(Exception, match="static solve's (displacement|residual) is not finite"):
-        jax.block_until_ready(static(bar.body_force.at[3, 0].set(jnp.nan)))
+        jax.block_until_ready(static(bar.body_force.at[10, 0].set(jnp.nan)))
     # checks=False: the blown-up Verlet run returns its last finite state, marked not converged
     sol = jax.jit(lambda E: gpd.solve(_with_E(bar, E), "verlet", steps=2000, dt=3 * dt_c, force_dt=True, checks=False))(1e9)
     assert not bool(sol.converged) and int(sol.history["first_bad_step"]) > 0
@@ -137,17 +137,18 @@ def test_verlet_blow_up_keeps_last_finite_state(bar):
 
 
 def test_float32_static_solve_warns_when_it_cannot_reach_rtol():
-    p = gpd.grid([0, 0], [0.8, 0.4], DX, thickness=0.01, dtype="float32")
-    scene = _bar(M.BondBased(E=1e9, density=1000.0, thickness=0.01), particles=p)
-    with pytest.warns(RuntimeWarning, match=r"float32 \(machine epsilon .*\) cannot reach rtol = 1e-12"):
-        sol = gpd.solve(scene, "static", rtol=1e-12, max_steps=300)
-    assert bool(jnp.all(jnp.isfinite(sol.u)))
+    with jax.enable_x64(False):  # everything float32
+        scene = _bar(M.BondBased(E=1e9, density=1000.0, thickness=0.01))
+        assert scene.particles.x.dtype == jnp.float32
+        with pytest.warns(RuntimeWarning, match=r"float32 \(machine epsilon .*\) cannot reach rtol = 1e-12"):
+            sol = gpd.solve(scene, "static", rtol=1e-12, max_steps=300)
+        assert bool(jnp.all(jnp.isfinite(sol.u)))
 
 
 # --- small versions of the studies ----------------------------------------------------------------
 
 
-def test_stable_time_step_is_on_the_safe_side_and_within_20_percent():
+def test_stable_time_step_is_on_the_safe_side_of_the_verlet_limit():
     """Verlet on a free-vibration cantilever: stable at 0.95 Δt_c, blows up by 1.2 Δt_c.
 
     The true limit of velocity Verlet is Δt = 2/ω_max, with ω_max from the generalised

@@ -23,9 +23,9 @@ def run(dtype: str, dxs):
 
     jax.config.update("jax_enable_x64", dtype == "float64")
     import numpy as np
+    from common import fem_reference, jittered_plate, plate_error
 
     import gpd_jax as gpd
-    from common import fem_reference, jittered_plate, plate_error
 
     ref = fem_reference()
     rows = []

@@ -11,7 +11,6 @@ from __future__ import annotations
 import argparse
 
 import jax
-
 from common import fem_reference, plate_error, table, write
 
 

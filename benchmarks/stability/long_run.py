@@ -15,7 +15,6 @@ import time
 
 import jax
 import numpy as np
-
 from common import table, write
 
 

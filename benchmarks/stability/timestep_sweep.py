@@ -15,7 +15,6 @@ import argparse
 
 import jax
 import numpy as np
-
 from common import table, write
 
 

@@ -144,7 +144,7 @@ def solve(scene: Scene, method: str = "static", *, dt=None, steps: int | None = 
         sol = solve_static(scene, checks=in_jit, **options)
     if checks and is_concrete(sol.u):
         report_non_finite(sol.u, scene, sol.iterations if method == "relaxation" else None)
-        if not np.isfinite(float(sol.residual)):
+        if method != "verlet" and not np.isfinite(float(sol.residual)):  # Verlet: inf when unloaded
             raise FloatingPointError(f"the {method} solve's residual is not finite ({float(sol.residual)}): a non-finite load, "
                                      "prescribed value or material parameter")
         if method != "verlet" and not bool(sol.converged):
@@ -161,4 +161,4 @@ def solve(scene: Scene, method: str = "static", *, dt=None, steps: int | None = 
     return sol
 
 
-__all__ = ["BlowUpError", "METHODS", "OPTIONS", "Solution", "solve", "stable_time_step"]
+__all__ = ["METHODS", "OPTIONS", "BlowUpError", "Solution", "solve", "stable_time_step"]

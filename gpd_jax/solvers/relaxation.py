@@ -76,7 +76,7 @@ def solve_relaxation(scene: Scene, *, rtol: float = 1e-8, max_steps: int = 200_0
             rows = ~(jnp.all(jnp.isfinite(u1), 1) & jnp.all(jnp.isfinite(v1), 1) & jnp.all(jnp.isfinite(f_end), 1))
             ok = ~jnp.any(rows) & (res1 <= EXPLODE)  # also False for a NaN residual
             particle = jnp.where(jnp.any(rows), jnp.argmax(rows), jnp.argmax(jnp.sum(f_end**2, 1)))
-            keep = lambda new, old: jnp.where(ok, new, old)  # noqa: E731
+            keep = lambda new, old: jnp.where(ok, new, old)
             bad = jnp.where(ok, -1.0, (it + chunk).astype(res.dtype))
             return keep(u1, u), keep(v1, v), keep(f1, f), keep(it + chunk, it), keep(res1, res), bad, \
                 jnp.where(ok, -1.0, particle.astype(res.dtype))
