@@ -149,7 +149,8 @@ def test_float32_static_solve_warns_when_it_cannot_reach_rtol():
 
 
 def test_stable_time_step_is_on_the_safe_side_of_the_verlet_limit():
-    """Verlet on a free-vibration cantilever: stable at 0.95 Δt_c, blows up by 1.2 Δt_c.
+    """Verlet on a free-vibration cantilever: Δt_c below the true limit; bounded energy at
+    0.99 × the limit, blow-up at 1.05 × it.
 
     The true limit of velocity Verlet is Δt = 2/ω_max, with ω_max from the generalised
     eigenproblem K φ = ω² M φ (computed here independently of stable_time_step)."""
@@ -172,8 +173,9 @@ def test_stable_time_step_is_on_the_safe_side_of_the_verlet_limit():
     ok = gpd.solve(scene, "verlet", steps=1000, dt=0.99 * exact, force_dt=True, u0=u0, record_energy=True)
     energy = np.asarray(ok.history["kinetic"] + ok.history["strain"])
     assert np.abs(energy / energy[0] - 1).max() < 1.0  # bounded below the limit
-    with pytest.raises(FloatingPointError, match="blew up"):
-        gpd.solve(scene, "verlet", steps=1000, dt=1.05 * exact, force_dt=True, u0=u0)
+    bad = gpd.solve(scene, "verlet", steps=1000, dt=1.05 * exact, force_dt=True, u0=u0, checks=False)
+    # the highest mode grows by |λ| ≈ 1.9 per step at ω dt = 2.1: overflow or a huge amplitude
+    assert int(bad.history["first_bad_step"]) > 0 or float(jnp.abs(bad.u).max()) > 1e6 * float(jnp.abs(u0).max())
 
 
 def _jittered_plate_error(dx, fraction, ref):
