@@ -33,9 +33,14 @@ def run(dtype: str, dxs):
         scene = jittered_plate(dx, 3.0, 0.0, dtype=dtype)
         rtol = 1e-8 if dtype == "float64" else 1e-5
         t0 = time.perf_counter()
-        with warnings.catch_warnings(record=True) as caught:
-            warnings.simplefilter("always")
-            sol = jax.block_until_ready(gpd.solve(scene, "static", rtol=rtol, max_steps=20_000))
+        try:
+            with warnings.catch_warnings(record=True) as caught:
+                warnings.simplefilter("always")
+                sol = jax.block_until_ready(gpd.solve(scene, "static", rtol=rtol, max_steps=20_000 if dtype == "float64" else 2_000))
+        except FloatingPointError as err:  # e.g. a float32 Krylov breakdown: reported, not silent
+            rows.append(dict(dtype=dtype, dx_mm=dx * 1e3, particles=int(scene.particles.n), rtol=rtol,
+                             outcome=f"FloatingPointError: {str(err)[:120]}", error_l2=float("nan")))
+            continue
         wall = time.perf_counter() - t0
         rows.append(dict(dtype=str(sol.u.dtype), dx_mm=dx * 1e3, particles=int(scene.particles.n), rtol=rtol,
                          iterations=int(sol.iterations), residual=float(sol.residual), converged=bool(sol.converged),
