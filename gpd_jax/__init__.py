@@ -19,6 +19,6 @@ from .operators import (
     sph_deformation_gradient,
 )
 from .scene import BodyForce, Dirichlet, Ghost, Scene, Traction
-from .solvers import Solution, solve, stable_time_step
+from .solvers import BlowUpError, Solution, solve, stable_time_step
 
 __version__ = "0.1.0"
