@@ -86,6 +86,13 @@ class Material(eqx.Module):
                 f"material plane={self.plane!r} needs {self.dim}-D particles; the scene's particles are {scene.particles.dim}-D"
             )
 
+    def data_checks(self, scene: Scene, data) -> list:
+        """Checks of the bond data that depend on values: a list of (bad (N,) bool, message).
+        The solvers run them on the host before tracing (naming the particles) or, when the
+        scene is traced, inside jit with ``eqx.error_if`` (``solve(..., checks=False)`` skips
+        them). None by default."""
+        return []
+
     @abc.abstractmethod
     def bond_data(self, scene: Scene):
         """Bond quantities constant during a solve (a pytree of arrays)."""
@@ -160,7 +167,7 @@ class BondBased(Material):
         choice("surface_correction", self.surface_correction, (None, "energy"))
         choice("calibration", self.calibration, ("continuum", "directional"))
         fixed = 1 / 3 if self.plane == "plane_stress" else 0.25
-        if abs(float(self.nu) - fixed) > 1e-9:
+        if abs(float(self.nu) - fixed) > 1e-6:  # float32 stores 1/3 as 0.33333334
             raise ValueError(
                 f"nu must be {fixed:.6g} for the bond-based model in {self.plane} (bond-based PD has a fixed Poisson ratio); "
                 f"got {float(self.nu)!r}; use StateBased or Correspondence for other values"
@@ -338,6 +345,14 @@ class Correspondence(Material):
         K = operators.shape_tensor(w, bonds, scene.volume)
         c = micromodulus(self.E, self.thickness, scene.horizon, self.plane, scene.kernel)
         return w, jnp.linalg.inv(K), c
+
+    def data_checks(self, scene: Scene, data):
+        """K_i must be well conditioned (:func:`~gpd_jax.operators.shape_tensor_condition` <=
+        :data:`~gpd_jax.operators.MAX_CONDITION`)."""
+        cond = operators.shape_tensor_condition(operators.shape_tensor(data[0], scene.bonds, scene.volume))
+        message = ("the shape tensor K_i is singular or ill-conditioned "
+                   f"(condition number > max_condition = {operators.MAX_CONDITION:.3g})")
+        return [(~(cond <= operators.MAX_CONDITION), message)]
 
     def stress(self, F):
         """First Piola-Kirchhoff stress [Pa] for deformation gradients F (N, d, d)."""

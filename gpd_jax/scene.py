@@ -147,7 +147,13 @@ class Scene(eqx.Module):
             if any(c < 0 or c >= d for c in comps):
                 raise ValueError(f"dirichlet[{k}].components must lie in [0, {d - 1}]; got {comps}")
             finite_array(f"dirichlet[{k}].value", bc.value)
-            value = np.broadcast_to(np.asarray(bc.value, float), (idx.size, d))
+            try:
+                value = np.broadcast_to(np.asarray(bc.value, float), (idx.size, d))
+            except ValueError:
+                raise ValueError(
+                    f"dirichlet[{k}].value must broadcast to ({idx.size}, {d}) (a (d,) vector or one per particle); "
+                    f"got shape {np.shape(bc.value)}"
+                ) from None
             fixed[np.ix_(idx, comps)] = True
             prescribed[np.ix_(idx, comps)] = value[:, comps]
         source, scale = np.arange(n), np.ones(n)
@@ -163,29 +169,33 @@ class Scene(eqx.Module):
         body, force = np.zeros((n, d)), np.zeros((n, d))
         vol = np.asarray(particles.volume)
         for k, load in enumerate(loads):
+            if not isinstance(load, Traction | BodyForce | Force):
+                raise TypeError(f"loads[{k}] must be a BodyForce, a Traction or a Force; got {type(load).__name__}")
             idx = _indices(f"loads[{k}].indices", load.indices, n)
             if isinstance(load, Traction):
                 finite_array(f"loads[{k}].traction", load.traction)
                 positive(f"loads[{k}].area", load.area)
                 density = np.asarray(load.traction, float) * load.area / vol[idx].sum()
-            elif isinstance(load, BodyForce):
-                finite_array(f"loads[{k}].density", load.density)
-                density = np.asarray(load.density, float)
             elif isinstance(load, Force):
                 finite_array(f"loads[{k}].force", load.force)
                 density = np.asarray(load.force, float)
-                if density.shape == (d,):
-                    np.add.at(force, idx, density * (vol[idx] / vol[idx].sum())[:, None])
-                    continue
             else:
-                raise TypeError(f"loads[{k}] must be a BodyForce, a Traction or a Force; got {type(load).__name__}")
+                finite_array(f"loads[{k}].density", load.density)
+                density = np.asarray(load.density, float)
             if density.shape != (d,):
                 raise ValueError(f"loads[{k}] must be a vector of shape ({d},); got shape {density.shape}")
-            np.add.at(body, idx, density)
+            if isinstance(load, Force):  # each particle's share of the total force [N]
+                np.add.at(force, idx, density * (vol[idx] / vol[idx].sum())[:, None])
+            else:
+                np.add.at(body, idx, density)
         loaded = (body != 0) | (force != 0)
         if np.any(fixed & loaded):
             i = int(np.argwhere(fixed & loaded)[0, 0])
-            raise ValueError(f"loads act on prescribed displacement components (e.g. particle {i}); a load there has no effect")
+            raise ValueError(
+                f"loads act on prescribed displacement components (e.g. particle {i}, components "
+                f"{np.flatnonzero(fixed[i] & loaded[i]).tolist()}); a load there does no work, so it is refused: "
+                "load only free components (a Dirichlet condition on some components leaves the others free)"
+            )
         self.fixed = jnp.asarray(fixed)
         self.prescribed = jnp.asarray(prescribed, dtype)
         self.body_force = jnp.asarray(body, dtype)
@@ -208,7 +218,8 @@ class Scene(eqx.Module):
         if float(self.horizon) < h:
             raise ValueError(f"horizon must be >= the particle spacing {h} m; got {float(self.horizon)}")
         reach = getattr(self.bonds, "radius", None)
-        if reach is not None and float(self.horizon) > reach - 0.5 * h + 1e-12 * reach:
+        tol = 4 * float(jnp.finfo(self.horizon.dtype).eps) * reach if reach is not None else 0.0  # float32 rounding of δ
+        if reach is not None and float(self.horizon) > reach - 0.5 * h + tol:
             raise ValueError(
                 f"horizon must be <= the neighbour list's horizon_max = {reach - 0.5 * h:.6g} m "
                 f"(rebuild the list for a larger horizon_max); got {float(self.horizon)}"

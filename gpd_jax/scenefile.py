@@ -410,7 +410,7 @@ def build(config: dict):
         idx = _target(load, f"load[{k}]", x, sets)
         if load["type"] == "traction":
             loads.append(Traction(idx, _vector(load["traction"], d, f"load[{k}].traction"), load["area"]))
-        elif load["type"] == "force":  # a total force [N]: traction 'force' on unit area
+        elif load["type"] == "force":  # a total force [N], spread over the particles by volume
             loads.append(Force(idx, _vector(load["force"], d, f"load[{k}].force")))
         else:
             loads.append(BodyForce(idx, _vector(load["density"], d, f"load[{k}].density")))

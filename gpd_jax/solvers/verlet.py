@@ -10,12 +10,13 @@ import numpy as np
 from .. import progress as _progress
 from ..equations import State, continuity_kernel, density_rate, internal_force
 from ..scene import Scene
-from ._common import Solution, lifted, load_norm, residual_force
+from ._common import Solution, in_jit_checks, lifted, load_norm, residual_force, stable_time_step
 
 
 @eqx.filter_jit
 def solve_verlet(scene: Scene, dt, steps: int, *, u0=None, v0=None, rho0=None, record_energy: bool = False,
-                 checkpoint_every: int | None = None, progress: bool = False) -> Solution:
+                 checkpoint_every: int | None = None, progress: bool = False, checks: bool = False,
+                 check_dt: bool = False) -> Solution:
     """Velocity Verlet for ρ0 dv/dt = f_int(u) + b, du/dt = v (and dρ/dt of the continuity
     equation when the scene switches it on):
 
@@ -31,9 +32,20 @@ def solve_verlet(scene: Scene, dt, steps: int, *, u0=None, v0=None, rho0=None, r
     ``checkpoint_every`` steps (default ⌈√steps⌉): only the chunk boundaries are stored and each
     chunk is recomputed once, so memory grows like √steps instead of steps. ``progress``
     (static) reports the step count after every chunk to the open :func:`gpd_jax.progress.bar`.
+
+    ``checks`` compiles the in-jit checks of :func:`gpd_jax.solve` (material data, and an error
+    if the run blew up); ``check_dt`` an error if ``dt`` exceeds :func:`stable_time_step` (for
+    a traced dt or stiffness, which the host cannot check).
     """
     material = scene.material
     data = material.bond_data(scene)
+    if checks:
+        data = in_jit_checks(scene, data, data)
+    if check_dt:
+        stable = jax.lax.stop_gradient(stable_time_step(scene, data))
+        dt = jnp.asarray(dt, scene.prescribed.dtype)  # error_if needs an array to attach to
+        dt = eqx.error_if(dt, jax.lax.stop_gradient(dt) > stable, "dt exceeds the stable time step of "
+                          "gpd_jax.stable_time_step (Silling & Askari 2005); lower dt or pass force_dt=True")
     vol = scene.volume
     rho_ref = material.density
     fixed = scene.fixed
@@ -92,6 +104,9 @@ def solve_verlet(scene: Scene, dt, steps: int, *, u0=None, v0=None, rho0=None, r
         carry, tail = jax.lax.scan(step, carry, numbers[n_chunks * chunk :])
         out = jax.tree.map(lambda a_, b_: jnp.concatenate([a_, b_]), out, tail)
     state, _, bad, where_bad = carry
+    if checks:
+        state = eqx.error_if(state, bad >= 0, "the Verlet run blew up (a non-finite state); call gpd_jax.solve "
+                             "outside jit to see the step and the particle, or lower dt")
     history = {"first_bad_step": bad, "bad_particle": where_bad}
     if record_energy:
         history["kinetic"], history["strain"] = out
