@@ -131,7 +131,7 @@ CASES = [
     ("NaN body force", lambda: _scene(loads=[gpd.BodyForce(np.array([1]), np.array([np.nan, 0.0]))]), ValueError, r"loads\[0\].density must be finite"),
     ("inf traction", lambda: _scene(loads=[gpd.Traction(np.array([1]), np.array([np.inf, 0.0]), 1.0)]), ValueError, r"loads\[0\].traction must be finite"),
     ("load of wrong dimension", lambda: _scene(loads=[gpd.BodyForce(np.array([1]), np.ones(3))]), ValueError, r"loads\[0\] must be a vector of shape \(2,\); got shape \(3,\)"),
-    ("load of wrong type", lambda: _scene(loads=[np.ones(2)]), TypeError, r"loads\[0\] must be a BodyForce or a Traction; got ndarray"),
+    ("load of wrong type", lambda: _scene(loads=[np.ones(2)]), TypeError, r"loads\[0\] must be a BodyForce, a Traction or a Force; got ndarray"),
     ("ghost source prescribed", _mirror_ghost_on_prescribed, ValueError, r"ghosts\[0\].sources must be free particles"),
     ("singular shape tensor", _singular_correspondence, ValueError, r"shape tensor K_i is singular or ill-conditioned.*particle"),
     # solve
