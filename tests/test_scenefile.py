@@ -64,7 +64,7 @@ png = false
     config = scenefile.load(text)
     scene = scenefile.build(config)
     x = np.asarray(scene.particles.x)
-    b, V = np.asarray(scene.body_force), np.asarray(scene.particles.volume)
+    b, V = np.asarray(scene.external_force()), np.asarray(scene.volume)
     np.testing.assert_allclose((V[:, None] * b).sum(axis=0), [100.0, 0.0], rtol=1e-12)
     assert np.all(np.asarray(scene.fixed)[x[:, 0] <= 0.01]) and not np.any(np.asarray(scene.fixed)[x[:, 0] > 0.01])
     end = np.asarray(scene.sets["end"])
