@@ -1,11 +1,12 @@
 """gpd-jax: General Particle Dynamics — differentiable nonlocal solid mechanics on JAX."""
 
-from . import bonds, equations, geometry, kernels, materials, neighbours, operators, scene, scenes, solvers
+from . import bonds, equations, geometry, kernels, materials, neighbours, operators, scene, scenes, solvers, stencil
 from .bonds import Bonds
 from .equations import State, internal_force, rhs
 from .geometry import Particles, grid, plate_with_hole
 from .materials import BondBased, Correspondence, StateBased
 from .neighbours import NeighbourList
+from .stencil import GridStencil, build_bonds
 from .operators import (
     deformation_gradient,
     influence,

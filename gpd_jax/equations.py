@@ -32,7 +32,7 @@ def continuity_kernel(scene: Scene) -> Float[Array, "N K d"]:
     grad = operators.kernel_gradient(scene.sph_kernel, bonds, scene.horizon, dim=scene.dim)
     m = -operators.sph_correction(grad, bonds, scene.particles.volume)
     inv = scene.dim / jnp.trace(m, axis1=-2, axis2=-1)
-    return -grad * (0.5 * (inv[:, None] + bonds.neighbour(inv)))[..., None]
+    return -grad * (0.5 * (bonds.here(inv) + bonds.neighbour(inv)))[..., None]
 
 
 def density_rate(v, rho, scene: Scene, omega=None) -> Float[Array, " N"]:
@@ -40,7 +40,7 @@ def density_rate(v, rho, scene: Scene, omega=None) -> Float[Array, " N"]:
     nonlocal form of −ρ ∇·v."""
     bonds = scene.bonds
     omega = continuity_kernel(scene) if omega is None else omega
-    G = 0.25 * (rho[:, None] + bonds.neighbour(rho))[..., None] * (v[:, None] + bonds.neighbour(v))
+    G = 0.25 * (bonds.here(rho) + bonds.neighbour(rho))[..., None] * (bonds.here(v) + bonds.neighbour(v))
     return -operators.nonlocal_divergence(G, omega, bonds, scene.particles.volume)
 
 

@@ -200,16 +200,18 @@ class BondBased(Material):
         g = 0.5 * c_aaaa / w_pd  # (N, d)
         if scene.has_ghosts:  # a ghost mirrors its source: it takes the source's factors
             g = g[scene.ghost_source]
-        g_bar = 0.5 * (g[:, None, :] + bonds.neighbour(g))
+        g_bar = 0.5 * (bonds.here(g) + bonds.neighbour(g))
         n = bonds.xi / bonds.length[..., None]
         return jnp.where(bonds.mask, jnp.sum((n / jnp.where(bonds.mask[..., None], g_bar, 1.0)) ** 2, -1) ** -0.5, 0.0)
 
     def force_density(self, u, scene: Scene, data=None):
         k = self.bond_data(scene) if data is None else data
-        bonds = scene.bonds
-        eta = bonds.difference(u)
-        proj = jnp.sum(bonds.xi * eta, -1) * k * bonds.neighbour(scene.particles.volume)
-        return bonds.sum(proj[..., None] * bonds.xi)
+
+        def bond(pi, pj, k, xi, r):
+            (ui, _), (uj, vj) = pi, pj
+            return (_dot(xi, uj - ui) * k * vj)[..., None] * xi
+
+        return scene.bonds.pair_sum(bond, (u, scene.particles.volume), k)
 
     def bond_stiffness(self, scene: Scene, data):
         return data * scene.bonds.length**2  # c ω g / |ξ|
@@ -267,22 +269,54 @@ class StateBased(Material):
         w, m, f = self.bond_data(scene) if data is None else data
         bonds, d = scene.bonds, self.dim
         kappa, alpha = self._moduli()
-        r = bonds.length
-        e = jnp.sum(bonds.xi * bonds.difference(u), -1) / r
-        theta = d / m * bonds.sum(w * r * e)
-        ed = e - theta[:, None] * r / d
-        q = bonds.sum(w * f * ed * r)  # Σ ω f e^d |ξ| V (zero when f = 1)
-        t = ((d * kappa * theta / m - alpha * q / m**2)[:, None] * r + (alpha / m)[:, None] * f * ed) * scene.influence()
-        t = jnp.where(bonds.mask, t, 0.0)
-        vj = bonds.neighbour(scene.particles.volume)
-        return bonds.sum(((t + bonds.reverse(t)) * vj / r)[..., None] * bonds.xi)
+        omega = scene.influence()
+        vol = scene.particles.volume
+
+        def extension(pi, pj, b, xi, r):  # e_ij = ξ·η/|ξ| (the same for the reverse bond)
+            return _dot(xi, pj - pi) / r
+
+        def dilatation(pi, pj, w, xi, r):
+            return w * r * extension(pi, pj, w, xi, r)
+
+        theta = d / m * bonds.pair_sum(dilatation, u, w)
+
+        def deviatoric(pi, pj, b, xi, r):
+            (ui, th_i), (uj, _) = pi, pj
+            w, f = b
+            return w * f * (extension(ui, uj, w, xi, r) - th_i * r / d) * r
+
+        q = bonds.pair_sum(deviatoric, (u, theta), (w, f))  # Σ ω f e^d |ξ| V (zero when f = 1)
+        a = d * kappa * theta / m - alpha * q / m**2
+        c = alpha / m
+
+        # t_ij + t_ji with t_ij = ω (a_i |ξ| + c_i f e^d_ij), e^d_ij = e_ij − θ_i |ξ|/d: the
+        # reverse bond's state from the far end's point values (ω, f and e are symmetric)
+        def force(pi, pj, b, xi, r):
+            (ui, th_i, a_i, c_i), (uj, th_j, a_j, c_j, vj) = pi, pj
+            om, f = b
+            e = extension(ui, uj, om, xi, r)
+            t = om * ((a_i + a_j) * r + f * (c_i * (e - th_i * r / d) + c_j * (e - th_j * r / d)))
+            return (t * vj / r)[..., None] * xi
+
+        pts_i = (u, theta, a, c)
+        return bonds.pair_sum(lambda pi, pj, b, xi, r: force(pi[:4], pj, b, xi, r), pts_i + (vol,), (omega, f))
 
     def bond_stiffness(self, scene: Scene, data):
         # the direct (deviatoric) part of ∂f_i/∂u_j: α ω f (1/m_i + 1/m_j)
         _, m, f = data
         _, alpha = self._moduli()
         inv_m = 1.0 / m
-        return alpha * f * scene.influence() * (inv_m[:, None] + scene.bonds.neighbour(inv_m))
+        return alpha * f * scene.influence() * (scene.bonds.here(inv_m) + scene.bonds.neighbour(inv_m))
+
+
+def _dot(a, b):
+    """a · b over the last axis, written out (XLA:CPU reduces a trailing axis of 2 or 3 slowly)."""
+    return sum(a[..., i] * b[..., i] for i in range(a.shape[-1]))
+
+
+def _apply(a, xi):
+    """a ξ on every bond for bond-broadcastable matrices a (..., d, d) and vectors ξ (..., d)."""
+    return jnp.sum(a * xi[..., None, :], -1)
 
 
 def _cos4(bonds):
@@ -352,15 +386,29 @@ class Correspondence(Material):
     def force_density(self, u, scene: Scene, data=None):
         w, Kinv, c = self.bond_data(scene) if data is None else data
         bonds, vol = scene.bonds, scene.particles.volume
-        wv = w * bonds.neighbour(vol)
-        eta = bonds.difference(u)
-        H = jnp.einsum("nk,nka,nkb->nab", wv, eta, bonds.xi) @ Kinv  # F − I (Eq. 50)
+
+        def gradient(pi, pj, w, xi, r):  # ω (u_j − u_i) ⊗ ξ V_j
+            (ui, _), (uj, vj) = pi, pj
+            return (w * vj)[..., None, None] * (uj - ui)[..., :, None] * xi[..., None, :]
+
+        H = bonds.pair_sum(gradient, (u, vol), w) @ Kinv  # F − I (Eq. 50)
         SK = self.stress(H + jnp.eye(self.dim)) @ Kinv
-        T = w[..., None] * jnp.einsum("nab,nkb->nka", SK, bonds.xi)  # T_ij = ω S_i K_i^-1 ξ_ij
-        f = bonds.sum((T - bonds.reverse(T)) * bonds.neighbour(vol)[..., None])
+
+        # T_ij − T_ji = ω (S_i K_i^-1 + S_j K_j^-1) ξ_ij, since ξ_ji = −ξ_ij and ω is symmetric
+        def force(pi, pj, w, xi, r):
+            (ski, _), (skj, vj) = pi, pj
+            return (w * vj)[..., None] * _apply(ski + skj, xi)
+
+        f = bonds.pair_sum(force, (SK, vol), w)
         if self.stabilisation:
-            z = 2 * eta - jnp.einsum("nab,nkb->nka", H, bonds.xi) - jnp.einsum("nkab,nkb->nka", bonds.neighbour(H), bonds.xi)
-            f = f + bonds.sum((self.stabilisation * c * wv / bonds.length)[..., None] * z)
+            gs = self.stabilisation
+
+            def stabilise(pi, pj, w, xi, r):  # G_s c ω V_j z / |ξ|, z = 2η − (H_i + H_j) ξ
+                (ui, hi), (uj, hj, vj) = pi, pj
+                z = 2 * (uj - ui) - _apply(hi + hj, xi)
+                return (gs * c * w * vj / r)[..., None] * z
+
+            f = f + bonds.pair_sum(lambda pi, pj, *a: stabilise(pi[:2], pj, *a), (u, H, vol), w)
         return f
 
     def bond_stiffness(self, scene: Scene, data):

@@ -20,7 +20,7 @@ from .kernels import Kernel
 
 
 def _points(name: str, f, bonds: Bonds, ndim: tuple[int, ...]):
-    n = jnp.shape(bonds.mask)[0]
+    n = bonds.n_points
     if jnp.ndim(f) not in ndim or jnp.shape(f)[0] != n:
         raise ValueError(f"{name} must be a point function of shape (N, ...) with N = {n} and ndim in {ndim}; got {jnp.shape(f)}")
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial import cKDTree
 
-from . import geometry, materials, neighbours
+from . import geometry, materials, stencil
 from ._checks import choice
 from .scene import BodyForce, Dirichlet, Ghost, Scene, Traction
 
@@ -28,6 +28,7 @@ def plate_with_hole(
     horizon_max: float | None = None,
     kernel: str = "constant",
     clamp: str | None = None,
+    bonds: str = "auto",
     **material_options,
 ) -> Scene:
     """The plate with a central hole under tension (seed paper Fig. 6; DESIGN.md §5).
@@ -44,13 +45,16 @@ def plate_with_hole(
     (σ0 = load / (side · thickness)). ``nu`` defaults to 1/3 (bond-based PD's value in plane
     stress). Sets: "top", "bottom", "clamp", "hole", "left", "right", "free" (left ∪ right),
     "plate".
+
+    ``bonds``: the bond path, "auto" (the grid stencil, since the particles lie on a grid),
+    "stencil" or "gather" (:func:`gpd_jax.stencil.build_bonds`).
     """
     choice("model", model, tuple(materials.MODELS))
     delta = m * dx
     horizon_max = delta if horizon_max is None else horizon_max
     particles, sets = geometry.plate_with_hole(side, radius, dx, thickness=thickness, clamp_layer=np.ceil(horizon_max / dx) * dx)
     sets["free"] = np.concatenate([sets["left"], sets["right"]])
-    bonds = neighbours.build(particles, horizon_max)
+    bond_system = stencil.build_bonds(particles, horizon_max, path=bonds)
     nu = 1.0 / 3.0 if nu is None else nu
     clamp = ("rigid" if model == "lps" else "mirror") if clamp is None else clamp
     choice("clamp", clamp, ("mirror", "rigid"))
@@ -63,7 +67,7 @@ def plate_with_hole(
     material = materials.MODELS[model](E=E, nu=nu, density=density, thickness=thickness, plane="plane_stress", **material_options)
     return Scene(
         particles,
-        bonds,
+        bond_system,
         material,
         delta,
         dirichlet=dirichlet,
@@ -75,15 +79,16 @@ def plate_with_hole(
 
 
 def cantilever(length: float = 2.0, height: float = 0.5, dx: float = 0.125, *, m: float = 3.0, E: float = 1e9,
-               density: float = 1000.0, thickness: float = 0.01, tip_load=None) -> Scene:
+               density: float = 1000.0, thickness: float = 0.01, tip_load=None, bonds: str = "auto") -> Scene:
     """A plane-stress bond-based cantilever [0, length] × [0, height] [m] on a grid of spacing
     ``dx``, clamped through a layer m·dx thick at x < 0 (u = 0). ``tip_load`` is an optional body
-    force density [N/m^3] ((2,) vector) on the last column of particles. Sets: "clamp", "tip"."""
+    force density [N/m^3] ((2,) vector) on the last column of particles. Sets: "clamp", "tip".
+    ``bonds`` as in :func:`plate_with_hole`."""
     layer = np.ceil(m) * dx
     particles = geometry.grid([-layer, 0.0], [length, height], dx, thickness=thickness)
     x = np.asarray(particles.x)
     sets = {"clamp": np.flatnonzero(x[:, 0] < 0), "tip": np.flatnonzero(x[:, 0] > length - dx)}
     loads = [] if tip_load is None else [BodyForce(sets["tip"], np.asarray(tip_load, float))]
     material = materials.BondBased(E=E, density=density, thickness=thickness)
-    return Scene(particles, neighbours.build(particles, m * dx), material, m * dx,
+    return Scene(particles, stencil.build_bonds(particles, m * dx, path=bonds), material, m * dx,
                  dirichlet=[Dirichlet(sets["clamp"])], loads=loads, sets=sets)

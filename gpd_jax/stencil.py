@@ -1,0 +1,307 @@
+"""Bond sums on a regular grid as a fixed stencil over shifted arrays.
+
+When every particle sits at a node of a regular grid of spacing Δx (holes, notches and the
+outside of a curved boundary are simply unoccupied nodes), every particle has the same set of
+bond offsets o_k (integer vectors with |o_k| Δx <= horizon_max + margin). A neighbour's value is
+then a *static slice* of the point function laid out on the grid, shifted by o_k; no index table
+is gathered per bond. Bond quantities live on the grid's nodes, offset-major: shape (K, G, ...)
+with K the number of offsets and G the number of nodes of the grid's bounding box (occupied or
+not), so that every bond slot is one contiguous grid array and the sum over bonds is an
+accumulation of K arrays (XLA fuses it; the node-major (G, K) layout ran several times slower
+on CPU). ``mask`` says which (offset, node) pairs join two particles. Code written against
+:class:`~gpd_jax.bonds.Bonds` (``here``, ``neighbour``, ``sum``) never sees the axis order. Point functions keep the particle
+layout (N, ...): they are laid onto the grid by one gather of G rows and read back by one of N.
+
+:func:`build_bonds` picks this path for particles on a grid (``path="auto"``) and the padded
+gather of :class:`~gpd_jax.neighbours.NeighbourList` for any other cloud; either can be forced.
+Both give the same forces to rounding.
+"""
+
+from __future__ import annotations
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import Array, Bool, Float, Int
+
+from . import neighbours
+from ._checks import choice, positive
+from .bonds import Bonds
+from .geometry import Particles
+
+PATHS = ("auto", "stencil", "gather")
+
+#: bond slots per step of the stencil's loop over slots (compile time against loop overhead)
+UNROLL = 4
+
+#: the smallest fraction of occupied grid nodes for which ``path="auto"`` takes the stencil
+MIN_FILL = 0.25
+
+
+class GridStencil(Bonds):
+    """Bonds of particles on a regular grid, evaluated as shifted slices.
+
+    Attributes:
+        offsets: the K bond offsets o_k in grid steps (static), ordered as in ``xi``.
+        shape: the grid's node counts per direction (static); G = prod(shape).
+        reach: padding of the grid in nodes, max_k |o_k|_inf (static).
+        reverse_slot: slot of −o_k for every k (static).
+        radius: the search radius horizon_max + margin [m] (static).
+        cell: node of every particle, (N,) (see the layout note below).
+        particle_of_node: particle at every node of the padded grid, flat, (prod(shape + 2 reach),);
+            N marks an unoccupied node.
+        xi: o_k Δx, shape (K, 1, d) [m].
+        length: |o_k| Δx, shape (K, 1) [m].
+        mask: (K, G) True where both the node and the node + o_k hold a particle.
+    """
+
+    cell: Int[Array, " N"]
+    particle_of_node: Int[Array, " Gp"]
+    xi: Float[Array, "K 1 d"]
+    length: Float[Array, "K 1"]
+    mask: Bool[Array, "K G"]
+    offsets: tuple[tuple[int, ...], ...] = eqx.field(static=True)
+    shape: tuple[int, ...] = eqx.field(static=True)
+    reach: int = eqx.field(static=True)
+    reverse_slot: tuple[int, ...] = eqx.field(static=True)
+    radius: float = eqx.field(static=True)
+
+    @property
+    def n(self) -> int:
+        return self.cell.shape[0]
+
+    @property
+    def n_points(self) -> int:
+        return self.cell.shape[0]
+
+    @property
+    def capacity(self) -> int:
+        return len(self.offsets)
+
+    @property
+    def n_bonds(self) -> int:
+        """Number of (directed) bonds i -> j."""
+        return int(np.asarray(self.mask).sum())
+
+    # --- layout ------------------------------------------------------------------------------
+    # Nodes are numbered by their flat (C-order) index in the grid padded by ``reach`` on every
+    # side, counted from the first interior node: node n has padded index ``base + n``, so the
+    # neighbour across offset o_k is node n + step_k, a *contiguous* slice for every k.
+
+    @property
+    def _strides(self) -> tuple[int, ...]:
+        padded = [s + 2 * self.reach for s in self.shape]
+        return tuple(int(np.prod(padded[i + 1:])) for i in range(len(padded)))
+
+    @property
+    def _base(self) -> int:
+        return self.reach * sum(self._strides)
+
+    @property
+    def nodes(self) -> int:
+        """Number of nodes G in the bond arrays' node axis."""
+        return int(np.shape(self.mask)[1])
+
+    def _padded(self, f):
+        """Point function (N, ...) on the flat padded grid (G_p, ...); 0 on unoccupied nodes."""
+        return jnp.take(f, self.particle_of_node, axis=0, mode="fill", fill_value=0)
+
+    def _at(self, padded, step):
+        start = self._base + step
+        return padded[start : start + self.nodes]
+
+    def here(self, f):
+        return self._at(self._padded(f), 0)[None]
+
+    def _slots(self, padded, fn=lambda k, x: x):
+        """(K, G, ...) array of ``fn(k, padded read at node + step_k)``, filled slot by slot
+        (a loop of contiguous copies; XLA:CPU's concatenate of K slices is much slower)."""
+        n, k_slots = self.nodes, len(self.offsets)
+        steps = jnp.asarray(self.steps, jnp.int32) + self._base
+        proto = jax.eval_shape(lambda: fn(0, padded[:n]))
+        out = jnp.zeros((k_slots,) + proto.shape, proto.dtype)
+
+        def body(k, out):
+            return out.at[k].set(fn(k, jax.lax.dynamic_slice_in_dim(padded, steps[k], n, 0)))
+
+        out = jax.lax.fori_loop(0, k_slots, body, out)
+        return jnp.where(_expand(self.mask, out.ndim), out, jnp.zeros((), out.dtype))
+
+    def neighbour(self, f):
+        return self._slots(self._padded(f))
+
+    def difference(self, f):
+        p = self._padded(f)
+        centre = self._at(p, 0)
+        return self._slots(p, lambda k, x: x - centre)
+
+    def reverse(self, g):
+        g = jnp.broadcast_to(g, jnp.broadcast_shapes(jnp.shape(g), jnp.shape(self.mask) + (1,) * (g.ndim - 2)))
+        # g_ji for the bond (i, j = i + o_k) is slot −o_k of node j: node-pad every slot by the
+        # largest step so that node n + step_k is always a valid read
+        reach = max(abs(s) for s in self.steps)
+        n = self.nodes
+        pad = [(0, 0), (reach, reach)] + [(0, 0)] * (g.ndim - 2)
+        padded = jnp.pad(g[jnp.asarray(self.reverse_slot)], pad)
+        steps = jnp.asarray(self.steps, jnp.int32) + reach
+        out = jnp.zeros_like(g)
+
+        def body(k, out):
+            return out.at[k].set(jax.lax.dynamic_slice_in_dim(padded[k], steps[k], n, 0))
+
+        out = jax.lax.fori_loop(0, len(self.offsets), body, out)
+        return jnp.where(_expand(self.mask, out.ndim), out, jnp.zeros((), out.dtype))
+
+    def sum(self, g):
+        # an accumulation over the K slots (XLA:CPU's reduce over the major axis ran ~40x slower)
+        g = jnp.broadcast_to(g, jnp.broadcast_shapes(jnp.shape(g), jnp.shape(self.mask) + (1,) * (g.ndim - 2)))
+        zero = jnp.zeros((), g.dtype)
+
+        def body(k, acc):
+            return acc + jnp.where(_expand(self.mask[k], g.ndim - 1), g[k], zero)
+
+        total = jax.lax.fori_loop(0, len(self.offsets), body, jnp.zeros(g.shape[1:], g.dtype), unroll=UNROLL)
+        return jnp.take(total, self.cell, axis=0)
+
+    def pair_sum(self, fn, points, bond_data=()):
+        # one bond slot per step of a lax.scan (a Python loop over the K slots compiles K copies
+        # of ``fn``: same speed, several times the compile time)
+        padded = jax.tree.map(self._padded, points)
+        pi = jax.tree.map(lambda p: self._at(p, 0), padded)
+        n = self.nodes
+        steps = jnp.asarray(self.steps, jnp.int32) + self._base
+        k_slots = len(self.offsets)
+        bond_data = jax.tree.map(lambda b: jnp.broadcast_to(b, (k_slots,) + jnp.shape(b)[1:]), bond_data)
+
+        def term(k):
+            pj = jax.tree.map(lambda p: jax.lax.dynamic_slice_in_dim(p, steps[k], n, 0), padded)
+            bk = jax.tree.map(lambda b: b[k], bond_data)
+            t = fn(pi, pj, bk, self.xi[k], self.length[k])
+            return jnp.where(_expand(self.mask[k], t.ndim), t, jnp.zeros((), t.dtype))
+
+        shape = jax.eval_shape(term, 0)
+        init = jnp.zeros(shape.shape, shape.dtype)
+        total = jax.lax.fori_loop(0, k_slots, lambda k, acc: acc + term(k), init, unroll=UNROLL)
+        return jnp.take(total, self.cell, axis=0)
+
+    @property
+    def steps(self) -> tuple[int, ...]:
+        """Flat node step of every offset."""
+        st = self._strides
+        return tuple(int(sum(a * b for a, b in zip(o, st))) for o in self.offsets)
+
+
+def _expand(mask, ndim):
+    return jnp.reshape(mask, jnp.shape(mask) + (1,) * (ndim - jnp.ndim(mask)))
+
+
+def grid_indices(particles: Particles, *, tol: float = 1e-6) -> np.ndarray | None:
+    """Integer grid coordinates (N, d) of the particles if they all sit on the nodes of a grid
+    of their spacing Δx (to ``tol`` Δx), counted from the lowest node; else None."""
+    x = np.asarray(particles.x, dtype=np.float64)
+    h = particles.spacing
+    q = (x - x.min(0)) / h
+    idx = np.rint(q)
+    if not np.all(np.abs(q - idx) <= tol):
+        return None
+    return idx.astype(np.int64)
+
+
+def build(particles: Particles, horizon_max: float, *, margin: float | None = None) -> GridStencil:
+    """Stencil bonds of all node pairs closer than ``horizon_max + margin`` (the same pairs as
+    :func:`gpd_jax.neighbours.build`). Raises ValueError when the particles are not on a grid
+    of their spacing, share a node, or a particle has no neighbour."""
+    positive("horizon_max", horizon_max)
+    h = particles.spacing
+    if horizon_max < h:
+        raise ValueError(
+            f"horizon_max must be >= the particle spacing {h} (m = δ/Δx >= 1, in practice >= 2); got {horizon_max}"
+        )
+    margin = 0.5 * h if margin is None else margin
+    positive("margin", margin, allow_zero=True)
+    idx = grid_indices(particles)
+    if idx is None:
+        raise ValueError("particles must lie on the nodes of a regular grid of their spacing for the stencil path; "
+                         "use path='gather' (gpd_jax.neighbours.build) for this cloud")
+    n, d = idx.shape
+    radius = float(horizon_max + margin)
+    shape = tuple(int(s) for s in idx.max(0) + 1)
+    size = float(max(shape) * h)
+    if horizon_max > size:
+        raise ValueError(f"horizon_max must not exceed the body's size {size:.6g} m; got {horizon_max}")
+    flat = np.ravel_multi_index(tuple(idx.T), shape)
+    if np.unique(flat).size != n:
+        dup = np.flatnonzero(np.bincount(flat) > 1)[0]
+        a, b = np.flatnonzero(flat == dup)[:2]
+        raise ValueError(f"particles must be distinct: particles {a} and {b} share the grid node {idx[a].tolist()}")
+
+    reach = int(np.floor(radius / h + 1e-12))
+    axes = np.meshgrid(*[np.arange(-reach, reach + 1)] * d, indexing="ij")
+    offs = np.stack([a.ravel() for a in axes], 1)
+    r = np.linalg.norm(offs * h, axis=1)
+    offs = offs[(r > 0) & (r <= radius)]
+    order = np.lexsort(offs.T[::-1])  # lexicographic, like the gather path's sorted neighbours
+    offs = offs[order]
+    reach = int(np.abs(offs).max())
+    lookup = {tuple(o): k for k, o in enumerate(offs.tolist())}
+    reverse_slot = tuple(lookup[tuple((-o).tolist())] for o in offs)
+
+    padded_shape = tuple(s + 2 * reach for s in shape)
+    strides = [int(np.prod(padded_shape[i + 1:])) for i in range(d)]
+    pflat = (idx + reach) @ np.asarray(strides)
+    base = reach * sum(strides)
+    nodes = int((np.asarray(shape) - 1 + reach) @ np.asarray(strides)) - base + 1
+    particle_of_node = np.full(int(np.prod(padded_shape)), n, np.int32)
+    particle_of_node[pflat] = np.arange(n)
+    occupied = particle_of_node < n
+    steps = offs @ np.asarray(strides)
+    mask = np.stack([occupied[base : base + nodes] & occupied[base + st : base + st + nodes] for st in steps])
+    flat = pflat - base
+    counts = mask.sum(0)[flat]
+    lonely = np.flatnonzero(counts == 0)
+    if lonely.size:
+        x = np.asarray(particles.x)
+        shown = ", ".join(f"{p} at {x[p].tolist()}" for p in lonely[:5])
+        raise ValueError(
+            f"{lonely.size} particle(s) have no neighbour within horizon_max + margin = {radius:.6g} m "
+            f"(e.g. {shown}); increase horizon_max or remove them"
+        )
+    dtype = particles.x.dtype
+    xi = offs * h
+    return GridStencil(
+        cell=jnp.asarray(flat, jnp.int32),
+        particle_of_node=jnp.asarray(particle_of_node),
+        xi=jnp.asarray(xi[:, None], dtype),
+        length=jnp.asarray(np.linalg.norm(xi, axis=1)[:, None], dtype),
+        mask=jnp.asarray(mask),
+        offsets=tuple(tuple(int(a) for a in o) for o in offs),
+        shape=shape,
+        reach=reach,
+        reverse_slot=reverse_slot,
+        radius=radius,
+    )
+
+
+def on_grid(particles: Particles) -> bool:
+    """Whether ``path="auto"`` takes the stencil: the particles sit on the nodes of a grid of
+    their spacing and fill at least ``MIN_FILL`` of its bounding box."""
+    idx = grid_indices(particles)
+    if idx is None:
+        return False
+    return idx.shape[0] >= MIN_FILL * float(np.prod(idx.max(0) + 1))
+
+
+def build_bonds(particles: Particles, horizon_max: float, *, path: str = "auto", margin: float | None = None) -> Bonds:
+    """The bond system for ``particles`` and ``horizon_max`` [m].
+
+    ``path``: "stencil" (:class:`GridStencil`, particles on a regular grid), "gather"
+    (:class:`~gpd_jax.neighbours.NeighbourList`, any cloud) or "auto" (the stencil when
+    :func:`on_grid`, else the gather).
+    """
+    choice("path", path, PATHS)
+    if path == "auto":
+        path = "stencil" if on_grid(particles) else "gather"
+    if path == "stencil":
+        return build(particles, horizon_max, margin=margin)
+    return neighbours.build(particles, horizon_max, margin=margin)
