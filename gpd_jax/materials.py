@@ -159,7 +159,7 @@ class BondBased(Material):
         choice("surface_correction", self.surface_correction, (None, "energy"))
         choice("calibration", self.calibration, ("continuum", "directional"))
         fixed = 1 / 3 if self.plane == "plane_stress" else 0.25
-        if abs(float(self.nu) - fixed) > 1e-9:
+        if abs(float(self.nu) - fixed) > max(1e-9, 4 * float(jnp.finfo(jnp.asarray(self.nu).dtype).eps)):  # float32 too
             raise ValueError(
                 f"nu must be {fixed:.6g} for the bond-based model in {self.plane} (bond-based PD has a fixed Poisson ratio); "
                 f"got {float(self.nu)!r}; use StateBased or Correspondence for other values"

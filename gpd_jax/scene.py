@@ -180,7 +180,8 @@ class Scene(eqx.Module):
         if float(self.horizon) < h:
             raise ValueError(f"horizon must be >= the particle spacing {h} m; got {float(self.horizon)}")
         reach = getattr(self.bonds, "radius", None)
-        if reach is not None and float(self.horizon) > reach - 0.5 * h + 1e-12 * reach:
+        slack = max(1e-12, 4 * float(jnp.finfo(self.horizon.dtype).eps)) * reach if reach is not None else 0.0  # float32 too
+        if reach is not None and float(self.horizon) > reach - 0.5 * h + slack:
             raise ValueError(
                 f"horizon must be <= the neighbour list's horizon_max = {reach - 0.5 * h:.6g} m "
                 f"(rebuild the list for a larger horizon_max); got {float(self.horizon)}"

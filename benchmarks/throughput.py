@@ -1,0 +1,221 @@
+"""Internal-force throughput: bond evaluations per second of the grid stencil, the padded gather
+and a SciPy sparse baseline, with achieved GFLOP/s and GB/s beside the machine's measured peak.
+
+    python benchmarks/throughput.py                       # 2-D 1e4, 1e5, 1e6 and 3-D 1e6, float64
+    python benchmarks/throughput.py --quick               # 2-D 1e4, 1e5 and 3-D 1e5
+    python benchmarks/throughput.py --sizes 1e4 1e5 --sizes3d 1e5 --float32
+
+Every size: a square (cube) grid of N particles, δ = 3Δx (K = 28 bonds in 2-D, 122 in 3-D),
+bond-based (BondBased, linear) and LPS (StateBased) internal force f(u) for a random u, jitted,
+median of several calls after compilation. The SciPy baseline is the linearised bond-based
+operator assembled once as a CSR matrix (2N × 2N or 3N × 3N) and multiplied with u: one bond is
+one d × d block. Bond rate = directed bonds / time. Flops and bytes per bond are counted from
+the code (see FLOPS/BYTES below): the minimum traffic of each formulation in float64 with point
+functions cached, so the GB/s are lower bounds. Peak: a NumPy matmul (flops) and a large array
+copy (bandwidth). Writes benchmarks/results/throughput.json and throughput.png.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import pathlib
+import platform
+import time
+
+import numpy as np
+
+RESULTS = pathlib.Path(__file__).parent / "results"
+
+# per directed bond, bond-based force (2-D / 3-D): difference d, dot 2d−1, ×k ×V 2, ×ξ d, accumulate d
+FLOPS = {("bond", 2): 11, ("bond", 3): 15, ("lps", 2): 40, ("lps", 3): 50, ("scipy", 2): 8, ("scipy", 3): 18}
+
+
+def bytes_per_bond(path, model, d, itemsize):
+    """Minimal memory traffic per bond [B]: the per-bond arrays each formulation must stream."""
+    if path == "scipy":
+        return d * d * (itemsize + 4)  # d² CSR values + column indices
+    per = {"bond": 1, "lps": 3}[model]  # bond data: k | (ω V, m-free f, ω) streamed per slot
+    if path == "stencil":
+        return per * itemsize + 1  # bond data + mask; u and V slices stay in cache
+    return per * itemsize + 1 + 4 + d * itemsize + d * itemsize  # + index, ξ, gathered u_j
+
+
+def machine_peak(dtype):
+    n = 2000
+    a = np.random.default_rng(0).standard_normal((n, n)).astype(dtype)
+    a @ a
+    t = min(_timeit(lambda: a @ a) for _ in range(3))
+    flops = 2 * n**3 / t / 1e9
+    big = np.ones(50_000_000, dtype)
+    out = np.empty_like(big)
+    t = min(_timeit(lambda: np.copyto(out, big)) for _ in range(3))
+    return flops, 2 * big.nbytes / t / 1e9
+
+
+def _timeit(f):
+    t0 = time.perf_counter()
+    f()
+    return time.perf_counter() - t0
+
+
+def timed(f, *args, repeat=5):
+    import jax
+
+    t0 = time.perf_counter()
+    jax.block_until_ready(f(*args))
+    compile_s = time.perf_counter() - t0
+    times = []
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        jax.block_until_ready(f(*args))
+        times.append(time.perf_counter() - t0)
+    return compile_s, float(np.median(times))
+
+
+def scipy_operator(scene, k):
+    """The linearised bond-based operator as a CSR matrix: f = A u (A_ij = k V_j ξ ξᵀ, A_ii = −Σ_j)."""
+    import scipy.sparse as sp
+
+    nl = scene.bonds
+    n, d = scene.particles.x.shape
+    mask = np.asarray(nl.mask)
+    i = np.broadcast_to(np.arange(n)[:, None], mask.shape)[mask]
+    j = np.asarray(nl.index)[mask]
+    xi = np.asarray(nl.xi)[mask]
+    w = (np.asarray(k)[mask] * np.asarray(scene.particles.volume)[j])[:, None, None] * xi[:, :, None] * xi[:, None, :]
+    diag = np.zeros((n, d, d))
+    np.add.at(diag, i, -w)
+    rows = np.concatenate([i, np.arange(n)])
+    cols = np.concatenate([j, np.arange(n)])
+    blocks = np.concatenate([w, diag])  # (nnz_blocks, d, d)
+    ra = (rows[:, None, None] * d + np.arange(d)[None, :, None]) + np.zeros((1, 1, d), int)
+    cb = (cols[:, None, None] * d + np.arange(d)[None, None, :]) + np.zeros((1, d, 1), int)
+    return sp.coo_matrix((blocks.ravel(), (ra.ravel(), cb.ravel())), shape=(n * d, n * d)).tocsr()
+
+
+def make_scene(n, dim, model, path, dtype):
+    import gpd_jax as gpd
+
+    side = int(round(n ** (1 / dim)))
+    h = 1.0
+    p = gpd.geometry.grid([0.0] * dim, [side * h] * dim, h, thickness=1.0 if dim == 2 else None, dtype=dtype)
+    plane = "3d" if dim == 3 else "plane_stress"
+    material = gpd.BondBased(E=1e9, plane=plane) if model == "bond" else gpd.StateBased(E=1e9, nu=0.3, plane=plane)
+    return gpd.Scene(p, gpd.build_bonds(p, 3.0 * h, path=path), material, 3.0 * h)
+
+
+def run_case(n, dim, model, path, dtype, repeat):
+    import equinox as eqx
+    import jax
+
+    import gpd_jax as gpd
+
+    t0 = time.perf_counter()
+    scene = make_scene(n, dim, model, "gather" if path == "scipy" else path, dtype)
+    setup = time.perf_counter() - t0
+    data = eqx.filter_jit(scene.material.bond_data)(scene)
+    u = 1e-3 * jax.random.normal(jax.random.PRNGKey(0), scene.particles.x.shape, dtype)
+    force = eqx.filter_jit(gpd.internal_force)
+    row = dict(n=int(scene.particles.n), dim=dim, model=model, path=path, bonds=int(scene.bonds.n_bonds), setup_s=setup)
+    if path == "scipy":
+        A = scipy_operator(scene, data)
+        un = np.asarray(u).ravel()
+        A @ un
+        t = float(np.median([_timeit(lambda: A @ un) for _ in range(repeat)]))
+        f_ref = np.asarray(force(u, scene, data)).ravel()
+        row["check_rel"] = float(np.max(np.abs(A @ un - f_ref)) / np.max(np.abs(f_ref)))
+        row.update(compile_s=0.0, time_s=t)
+    else:
+        c, t = timed(force, u, scene, data, repeat=repeat)
+        row.update(compile_s=c, time_s=t)
+    row["bond_rate"] = row["bonds"] / row["time_s"]
+    return row
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--sizes", type=float, nargs="+", default=None, help="2-D particle counts")
+    ap.add_argument("--sizes3d", type=float, nargs="*", default=None, help="3-D particle counts")
+    ap.add_argument("--float32", action="store_true")
+    ap.add_argument("--quick", action="store_true", help="2-D 1e4, 1e5 and 3-D 1e5")
+    ap.add_argument("--repeat", type=int, default=5)
+    ap.add_argument("--no-gather-above", type=float, default=2e7, help="skip the gather and SciPy paths above this many bonds")
+    ap.add_argument("--out", default=str(RESULTS / "throughput.json"))
+    args = ap.parse_args()
+    sizes = args.sizes or ([1e4, 1e5] if args.quick else [1e4, 1e5, 1e6])
+    sizes3d = args.sizes3d if args.sizes3d is not None else ([1e5] if args.quick else [1e6])
+
+    import jax
+
+    jax.config.update("jax_enable_x64", not args.float32)
+    dtype = np.float32 if args.float32 else np.float64
+    itemsize = np.dtype(dtype).itemsize
+    peak_gflops, peak_gbs = machine_peak(dtype)
+    print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, device {jax.devices()[0]}; "
+          f"peak {peak_gflops:.1f} GFLOP/s (NumPy matmul), {peak_gbs:.1f} GB/s (array copy); dtype {np.dtype(dtype).name}")
+    rows = []
+    header = f"{'d':>2} {'N':>9} {'model':>6} {'path':>8} {'bonds':>11} {'time ms':>10} {'Mbond/s':>9} {'GFLOP/s':>8} {'%peak':>6} {'GB/s':>7} {'compile s':>9}"
+    print(header)
+    for dim, ns in ((2, sizes), (3, sizes3d)):
+        for n in ns:
+            for model in ("bond", "lps"):
+                for path in ("stencil", "gather", "scipy"):
+                    if path == "scipy" and model != "bond":
+                        continue
+                    k_est = 28 if dim == 2 else 122
+                    if path != "stencil" and n * k_est > args.no_gather_above:
+                        continue
+                    row = run_case(int(n), dim, model, path, dtype, args.repeat)
+                    fl = FLOPS[("scipy" if path == "scipy" else model, dim)]
+                    row["gflops"] = row["bond_rate"] * fl / 1e9
+                    row["gbs"] = row["bond_rate"] * bytes_per_bond(path, model, dim, itemsize) / 1e9
+                    row["flops_per_bond"] = fl
+                    row["bytes_per_bond"] = bytes_per_bond(path, model, dim, itemsize)
+                    rows.append(row)
+                    print(f"{dim:>2} {row['n']:>9} {model:>6} {path:>8} {row['bonds']:>11} {1e3 * row['time_s']:>10.3f} "
+                          f"{row['bond_rate'] / 1e6:>9.1f} {row['gflops']:>8.2f} {100 * row['gflops'] / peak_gflops:>6.1f} "
+                          f"{row['gbs']:>7.2f} {row['compile_s']:>9.2f}", flush=True)
+    ratios = []
+    for r in rows:
+        if r["path"] == "scipy":
+            for p in ("stencil", "gather"):
+                other = [q for q in rows if (q["dim"], q["n"], q["model"], q["path"]) == (r["dim"], r["n"], "bond", p)]
+                if other:
+                    ratios.append(dict(dim=r["dim"], n=r["n"], path=p, ratio=other[0]["bond_rate"] / r["bond_rate"]))
+    print("\nbond-based bond rate relative to the SciPy CSR baseline (target: stencil >= 5x, gather >= 1x at 1e5-1e6):")
+    for q in ratios:
+        print(f"  {q['dim']}-D N={q['n']:>9}: {q['path']:>8} {q['ratio']:6.2f}x")
+    out = pathlib.Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    meta = dict(dtype=np.dtype(dtype).name, peak_gflops=peak_gflops, peak_gbs=peak_gbs, cpu_count=os.cpu_count(),
+                device=str(jax.devices()[0]), jax=jax.__version__, note="timings on a machine shared with other jobs unless stated")
+    out.write_text(json.dumps(dict(meta=meta, rows=rows, ratios=ratios), indent=1))
+    print(f"wrote {out}")
+    plot(rows, meta, out.with_suffix(".png"))
+
+
+def plot(rows, meta, path):
+    try:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+    except ImportError:
+        return
+    fig, ax = plt.subplots(figsize=(6, 4))
+    for (dim, model, p) in sorted({(r["dim"], r["model"], r["path"]) for r in rows}):
+        sel = sorted((r for r in rows if (r["dim"], r["model"], r["path"]) == (dim, model, p)), key=lambda r: r["n"])
+        ax.loglog([r["n"] for r in sel], [r["bond_rate"] for r in sel], "o-" if dim == 2 else "s--", label=f"{dim}-D {model} {p}")
+    ax.set_xlabel("particles N")
+    ax.set_ylabel("bond evaluations / s")
+    ax.set_title(f"internal force throughput ({meta['dtype']}, {meta['device']})")
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    print(f"wrote {path}")
+
+
+if __name__ == "__main__":
+    main()
