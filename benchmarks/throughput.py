@@ -98,7 +98,7 @@ def scipy_operator(scene, k):
 def make_scene(n, dim, model, path, dtype):
     import gpd_jax as gpd
 
-    side = int(round(n ** (1 / dim)))
+    side = round(n ** (1 / dim))
     h = 1.0
     p = gpd.geometry.grid([0.0] * dim, [side * h] * dim, h, thickness=1.0 if dim == 2 else None, dtype=dtype)
     plane = "3d" if dim == 3 else "plane_stress"
@@ -118,7 +118,7 @@ def run_case(n, dim, model, path, dtype, repeat):
     data = eqx.filter_jit(scene.material.bond_data)(scene)
     u = 1e-3 * jax.random.normal(jax.random.PRNGKey(0), scene.particles.x.shape, dtype)
     force = eqx.filter_jit(gpd.internal_force)
-    row = dict(n=int(scene.particles.n), dim=dim, model=model, path=path, bonds=int(scene.bonds.n_bonds), setup_s=setup)
+    row = {"n": int(scene.particles.n), "dim": dim, "model": model, "path": path, "bonds": int(scene.bonds.n_bonds), "setup_s": setup}
     if path == "scipy":
         A = scipy_operator(scene, data)
         un = np.asarray(u).ravel()
@@ -183,15 +183,15 @@ def main():
             for p in ("stencil", "gather"):
                 other = [q for q in rows if (q["dim"], q["n"], q["model"], q["path"]) == (r["dim"], r["n"], "bond", p)]
                 if other:
-                    ratios.append(dict(dim=r["dim"], n=r["n"], path=p, ratio=other[0]["bond_rate"] / r["bond_rate"]))
+                    ratios.append({"dim": r["dim"], "n": r["n"], "path": p, "ratio": other[0]["bond_rate"] / r["bond_rate"]})
     print("\nbond-based bond rate relative to the SciPy CSR baseline (target: stencil >= 5x, gather >= 1x at 1e5-1e6):")
     for q in ratios:
         print(f"  {q['dim']}-D N={q['n']:>9}: {q['path']:>8} {q['ratio']:6.2f}x")
     out = pathlib.Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    meta = dict(dtype=np.dtype(dtype).name, peak_gflops=peak_gflops, peak_gbs=peak_gbs, cpu_count=os.cpu_count(),
-                device=str(jax.devices()[0]), jax=jax.__version__, note="timings on a machine shared with other jobs unless stated")
-    out.write_text(json.dumps(dict(meta=meta, rows=rows, ratios=ratios), indent=1))
+    meta = {"dtype": np.dtype(dtype).name, "peak_gflops": peak_gflops, "peak_gbs": peak_gbs, "cpu_count": os.cpu_count(),
+                "device": str(jax.devices()[0]), "jax": jax.__version__, "note": "timings on a machine shared with other jobs unless stated"}
+    out.write_text(json.dumps({"meta": meta, "rows": rows, "ratios": ratios}, indent=1))
     print(f"wrote {out}")
     plot(rows, meta, out.with_suffix(".png"))
 

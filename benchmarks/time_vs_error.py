@@ -42,7 +42,7 @@ def worker(dx, m, method, dtype):
     from gpd_jax import study
 
     rtol = RTOL[(method, dtype)]
-    opts = dict(rtol=rtol)
+    opts = {"rtol": rtol}
     if method == "static" and dtype == "float32":
         opts["krylov"] = "gmres"  # BiCGStab breaks down in float32 on this plate (residual 0.11 at Δx = 1 mm)
     if method == "relaxation":
@@ -58,7 +58,16 @@ def worker(dx, m, method, dtype):
 
 def fem_curve(element, levels, dx_points=5e-4):
     """scikit-fem time-to-error for P1 or P2 on the graded holed mesh at resolutions n."""
-    from skfem import Basis, ElementTriP1, ElementTriP2, ElementVector, FacetBasis, LinearForm, condense, solve
+    from skfem import (
+        Basis,
+        ElementTriP1,
+        ElementTriP2,
+        ElementVector,
+        FacetBasis,
+        LinearForm,
+        condense,
+        solve,
+    )
     from skfem.models.elasticity import linear_elasticity
 
     from gpd_jax import fem, geometry
@@ -84,7 +93,7 @@ def fem_curve(element, levels, dx_points=5e-4):
         t = time.perf_counter() - t0
         sol = fem.FEMSolution(mesh, basis, u, ref.E, ref.nu, ref.plane, ref.thickness, ref.sigma0, ref.side, ref.radius)
         err = float(np.linalg.norm(sol.displacement_at(pts) - u_ref) / np.linalg.norm(u_ref))
-        rows.append(dict(element=element, n=n, dofs=int(basis.N), time_solve_s=t, error_l2=err))
+        rows.append({"element": element, "n": n, "dofs": int(basis.N), "time_solve_s": t, "error_l2": err})
         print(f"  FEM {element} n={n:>3}: {basis.N:>8} dofs, {t:8.3f} s, error {100 * err:.4f} %", flush=True)
     return rows
 
@@ -143,7 +152,7 @@ def main():
                         print(f"{dx * 1e3:>6.3f} {m:>3.0f} {method:>10} {dtype:>7}  skipped (estimated > --max-seconds)")
                         continue
                     cmd = [sys.executable, __file__, "--worker", str(dx), str(m), method, dtype]
-                    proc = subprocess.run(cmd, capture_output=True, text=True)
+                    proc = subprocess.run(cmd, capture_output=True, text=True, check=False)
                     line = [ln for ln in proc.stdout.splitlines() if ln.startswith("RESULT ")]
                     if proc.returncode or not line:
                         print(f"{dx * 1e3:>6.3f} {m:>3.0f} {method:>10} {dtype:>7}  FAILED: {proc.stderr.strip().splitlines()[-1:]}")
@@ -165,8 +174,8 @@ def main():
     print("\nPareto front (time, error):")
     for i in sorted(front, key=lambda i: pts[i][0]):
         print(f"  {pts[i][0]:9.3f} s  {100 * pts[i][1]:8.4f} %  {labels[i]}")
-    out.write_text(json.dumps(dict(gpd=rows, fem=fem_rows, pareto=[labels[i] for i in front],
-                                   note="timings on a 2-core machine shared with other jobs unless stated"), indent=1))
+    out.write_text(json.dumps({"gpd": rows, "fem": fem_rows, "pareto": [labels[i] for i in front],
+                                   "note": "timings on a 2-core machine shared with other jobs unless stated"}, indent=1))
     print(f"wrote {out}")
     plot(rows, fem_rows, [labels[i] for i in front], out.with_suffix(".png"))
 
