@@ -9,7 +9,7 @@ from gpd_jax.calibrate import calibrate
 
 @pytest.fixture(scope="module")
 def lps_scene():
-    # the gather path: L-BFGS compiles per step here, and the stencil path compiles ~5x slower (speed-note.md)
+    # the gather path: this calibration is compile-bound and the stencil path compiles slower (speed-note.md)
     return gpd.scenes.plate_with_hole(dx=1.25e-3, model="lps", nu=0.3, bonds="gather")
 
 
