@@ -14,7 +14,8 @@ from gpd_jax.cli import main
 
 @pytest.fixture(scope="module")
 def lps_scene():
-    return gpd.scenes.plate_with_hole(dx=1.25e-3, model="lps", nu=0.3)
+    # the gather path: this calibration is compile-bound and the stencil path compiles slower (speed-note.md)
+    return gpd.scenes.plate_with_hole(dx=1.25e-3, model="lps", nu=0.3, bonds="gather")
 
 
 def test_lbfgs_recovers_E_and_nu(lps_scene):
