@@ -10,6 +10,22 @@ import numpy as np
 RESULTS = pathlib.Path(__file__).resolve().parents[1] / "results"
 
 
+def stiffness_and_mass(scene):
+    """The assembled stiffness K = −V ∂f/∂u [N/m] and the lumped masses ρV [kg] on the free
+    degrees of freedom (a dense matrix: small scenes only), and their flat indices."""
+    import jax
+    import jax.numpy as jnp
+
+    from gpd_jax import internal_force
+
+    n, d = scene.fixed.shape
+    free = np.flatnonzero(~np.asarray(scene.fixed).ravel())
+    vol = np.repeat(np.asarray(scene.volume), d)
+    jac = jax.jacfwd(lambda u: internal_force(u.reshape(n, d), scene).ravel())(jnp.zeros(n * d))
+    K = -(np.asarray(jac) * vol[:, None])[np.ix_(free, free)]
+    return K, float(scene.material.density) * vol[free], free
+
+
 def jittered_plate(dx: float, m: float, fraction: float, *, seed: int = 0, dtype=None):
     """The reference plate (rigid clamp) with every particle moved by a uniform random offset of
     up to ``fraction`` × Δx in each coordinate, volumes kept (Δx² t). Plate particles stay in the

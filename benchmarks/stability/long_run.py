@@ -15,7 +15,7 @@ import time
 
 import jax
 import numpy as np
-from common import table, write
+from common import stiffness_and_mass, table, write
 
 
 def main():
@@ -30,11 +30,7 @@ def main():
 
     scene = gpd.scenes.cantilever(2.0, 0.5, 0.125)
     n, d = scene.fixed.shape
-    free = np.flatnonzero(~np.asarray(scene.fixed).ravel())
-    vol = np.repeat(np.asarray(scene.particles.volume), d)
-    jac = jax.jacfwd(lambda u: gpd.internal_force(u.reshape(n, d), scene).ravel())(jnp.zeros(n * d))
-    K = -(np.asarray(jac) * vol[:, None])[np.ix_(free, free)]
-    mass = float(scene.material.density) * vol[free]
+    K, mass, free = stiffness_and_mass(scene)
     _, vecs = np.linalg.eigh(K / np.sqrt(mass[:, None] * mass[None]))
     mode = np.zeros(n * d)
     shape = vecs[:, 0] / np.sqrt(mass)

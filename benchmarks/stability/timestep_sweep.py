@@ -15,7 +15,7 @@ import argparse
 
 import jax
 import numpy as np
-from common import table, write
+from common import stiffness_and_mass, table, write
 
 
 def main():
@@ -29,11 +29,7 @@ def main():
 
     scene = gpd.scenes.cantilever(1.0, 0.25, 0.0625)
     n, d = scene.fixed.shape
-    free = np.flatnonzero(~np.asarray(scene.fixed).ravel())
-    vol = np.repeat(np.asarray(scene.particles.volume), d)
-    jac = jax.jacfwd(lambda u: gpd.internal_force(u.reshape(n, d), scene).ravel())(jnp.zeros(n * d))
-    K = -(np.asarray(jac) * vol[:, None])[np.ix_(free, free)]
-    mass = float(scene.material.density) * vol[free]
+    K, mass, free = stiffness_and_mass(scene)
     w_max = np.sqrt(np.linalg.eigvalsh(K / np.sqrt(mass[:, None] * mass[None]))[-1])
     exact = 2.0 / w_max
     dt_c = float(gpd.stable_time_step(scene))
