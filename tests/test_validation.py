@@ -139,6 +139,7 @@ CASES = [
     ("unknown method", lambda: gpd.solve(_clamped(), "implicit"), ValueError, r"unknown method 'implicit'; allowed"),
     ("unknown krylov", lambda: gpd.solve(_clamped(), krylov="minres"), ValueError, r"unknown krylov 'minres'; allowed"),
     ("misspelt solver option", lambda: gpd.solve(_clamped(), rtl=1e-6), TypeError, r"unknown option 'rtl' for method='static'; allowed"),
+    ("zero Verlet checkpoints", lambda: gpd.solve(_clamped(), "verlet", steps=10, checkpoints=0), ValueError, r"checkpoints must be"),
     ("option of another method", lambda: gpd.solve(_clamped(), "relaxation", krylov="cg"), TypeError, r"unknown option 'krylov' for method='relaxation'"),
     ("rtol = 0", lambda: gpd.solve(_clamped(), rtol=0.0), ValueError, r"rtol must be finite and > 0, got 0"),
     ("max_steps = 0", lambda: gpd.solve(_clamped(), "relaxation", max_steps=0), ValueError, r"max_steps must be a positive integer; got 0"),

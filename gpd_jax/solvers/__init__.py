@@ -23,7 +23,7 @@ METHODS = ("static", "relaxation", "verlet")
 OPTIONS = {
     "static": ("rtol", "max_steps", "krylov", "restart"),
     "relaxation": ("rtol", "max_steps", "chunk", "tangent_rtol"),
-    "verlet": ("u0", "v0", "rho0", "record_energy", "checkpoint_every"),
+    "verlet": ("u0", "v0", "rho0", "record_energy", "checkpoint_every", "checkpoints"),
 }
 
 
@@ -38,8 +38,9 @@ def _check_options(scene: Scene, method: str, options: dict) -> None:
     for key in ("max_steps", "chunk", "restart"):
         if key in options:
             positive_int(key, options[key])
-    if "checkpoint_every" in options:
-        positive_int("checkpoint_every", options["checkpoint_every"], allow_none=True)
+    for key in ("checkpoint_every", "checkpoints"):
+        if key in options:
+            positive_int(key, options[key], allow_none=True)
     if "krylov" in options:
         choice("krylov", options["krylov"], ("auto", "cg", "bicgstab", "gmres"))
     n, d = scene.fixed.shape
@@ -81,7 +82,7 @@ def solve(scene: Scene, method: str = "static", *, dt=None, steps: int | None = 
             ``restart``), "relaxation" (adaptive dynamic relaxation, options ``rtol``,
             ``max_steps``, ``chunk``, ``tangent_rtol``) or "verlet" (explicit dynamics for
             ``steps`` steps of ``dt`` [s]; default dt = ``safety`` × the stable step; options
-            ``u0``, ``v0``, ``rho0``, ``record_energy``, ``checkpoint_every``).
+            ``u0``, ``v0``, ``rho0``, ``record_energy``, ``checkpoint_every``, ``checkpoints``).
         force_dt: allow a ``dt`` above the stable time step of :func:`stable_time_step`.
         progress: "relaxation" and "verlet": show a progress bar (:mod:`gpd_jax.progress`):
             False (default), True, or "auto" (on in a terminal or notebook, off in CI).

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import equinox as eqx
+import equinox.internal as eqxi
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -15,8 +16,8 @@ from ._common import Solution, in_jit_checks, lifted, load_norm, residual_force,
 
 @eqx.filter_jit
 def solve_verlet(scene: Scene, dt, steps: int, *, u0=None, v0=None, rho0=None, record_energy: bool = False,
-                 checkpoint_every: int | None = None, progress: bool = False, checks: bool = False,
-                 check_dt: bool = False) -> Solution:
+                 checkpoint_every: int | None = None, checkpoints: int | None = None, progress: bool = False,
+                 checks: bool = False, check_dt: bool = False) -> Solution:
     """Velocity Verlet for ρ0 dv/dt = f_int(u) + b, du/dt = v (and dρ/dt of the continuity
     equation when the scene switches it on):
 
@@ -30,8 +31,13 @@ def solve_verlet(scene: Scene, dt, steps: int, *, u0=None, v0=None, rho0=None, r
 
     Reverse-mode derivatives run through the scan with ``jax.checkpoint`` on chunks of
     ``checkpoint_every`` steps (default ⌈√steps⌉): only the chunk boundaries are stored and each
-    chunk is recomputed once, so memory grows like √steps instead of steps. ``progress``
-    (static) reports the step count after every chunk to the open :func:`gpd_jax.progress.bar`.
+    chunk is recomputed once, so memory grows like √steps instead of steps. With
+    ``checkpoints`` = k instead, the scan keeps only k states and recomputes the rest by online
+    binomial (treeverse) checkpointing (``equinox.internal.scan(kind="checkpointed")``, as
+    diffrax's RecursiveCheckpointAdjoint): memory independent of the number of steps for
+    O(log steps) recomputation, reverse mode only (no ``jax.jvp``). ``progress``
+    (static) reports the step count after every chunk to the open :func:`gpd_jax.progress.bar`
+    (not with ``checkpoints``).
 
     ``checks`` compiles the in-jit checks of :func:`gpd_jax.solve` (material data, and an error
     if the run blew up); ``check_dt`` an error if ``dt`` exceeds :func:`stable_time_step` (for
@@ -91,18 +97,22 @@ def solve_verlet(scene: Scene, dt, steps: int, *, u0=None, v0=None, rho0=None, r
     chunk = max(1, int(np.ceil(np.sqrt(steps)))) if checkpoint_every is None else int(checkpoint_every)
     n_chunks, rest = divmod(steps, chunk)
     numbers = jnp.arange(1, steps + 1)
+
     def scan_chunk(c, ns):
         c, out = jax.lax.scan(step, c, ns)
         if progress:
             jax.debug.callback(_progress.update, ns[-1])
         return c, out
 
-    run_chunk = jax.checkpoint(scan_chunk)
-    carry, out = jax.lax.scan(run_chunk, carry, numbers[: n_chunks * chunk].reshape(n_chunks, chunk))
-    out = jax.tree.map(lambda o: o.reshape((n_chunks * chunk,) + o.shape[2:]), out)
-    if rest:
-        carry, tail = jax.lax.scan(step, carry, numbers[n_chunks * chunk :])
-        out = jax.tree.map(lambda a_, b_: jnp.concatenate([a_, b_]), out, tail)
+    if checkpoints is not None:
+        carry, out = eqxi.scan(step, carry, numbers, kind="checkpointed", checkpoints=int(checkpoints))
+    else:
+        run_chunk = jax.checkpoint(scan_chunk)
+        carry, out = jax.lax.scan(run_chunk, carry, numbers[: n_chunks * chunk].reshape(n_chunks, chunk))
+        out = jax.tree.map(lambda o: o.reshape((n_chunks * chunk,) + o.shape[2:]), out)
+        if rest:
+            carry, tail = jax.lax.scan(step, carry, numbers[n_chunks * chunk :])
+            out = jax.tree.map(lambda a_, b_: jnp.concatenate([a_, b_]), out, tail)
     state, _, bad, where_bad = carry
     if checks:
         state = eqx.error_if(state, bad >= 0, "the Verlet run blew up (a non-finite state); call gpd_jax.solve "
