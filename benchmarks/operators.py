@@ -16,18 +16,9 @@ import time
 import jax
 import jax.numpy as jnp
 import numpy as np
+from _timing import timed
 
 
-def timed(f, *args, repeat=5):
-    t0 = time.perf_counter()
-    jax.block_until_ready(f(*args))
-    compile_s = time.perf_counter() - t0
-    times = []
-    for _ in range(repeat):
-        t0 = time.perf_counter()
-        jax.block_until_ready(f(*args))
-        times.append(time.perf_counter() - t0)
-    return compile_s, float(np.median(times))
 
 
 def main():

@@ -21,25 +21,13 @@ from __future__ import annotations
 import argparse
 import json
 import pathlib
-import time
 
 import numpy as np
+from _timing import timed
 
 RESULTS = pathlib.Path(__file__).parent / "results"
 
 
-def median_time(f, *args, repeat=5):
-    import jax
-
-    t0 = time.perf_counter()
-    jax.block_until_ready(f(*args))
-    first = time.perf_counter() - t0
-    ts = []
-    for _ in range(repeat):
-        t0 = time.perf_counter()
-        jax.block_until_ready(f(*args))
-        ts.append(time.perf_counter() - t0)
-    return first, float(np.median(ts))
 
 
 def matvec_time(scene, repeat):
@@ -55,7 +43,7 @@ def matvec_time(scene, repeat):
     def tangent(scene, data, w):
         return jax.jvp(lambda v: gpd.internal_force(v, scene, data), (u,), (w,))[1]
 
-    return median_time(tangent, scene, data, u, repeat=repeat)
+    return timed(tangent, scene, data, u, repeat=repeat)
 
 
 def main():
@@ -105,7 +93,7 @@ def main():
     for dx in plate_dx:
         scene = gpd.scenes.plate_with_hole(dx, 3.0)
         solve = lambda s: gpd.solve(s)
-        first, t = median_time(solve, scene, repeat=3 if dx >= 5e-4 else 1)
+        first, t = timed(solve, scene, repeat=3 if dx >= 5e-4 else 1)
         sol = solve(scene)
         row = {"dx": dx, "n": int(scene.particles.n), "iterations": int(sol.iterations), "solve_s": t, "compile_s": first - t,
                    "residual": float(sol.residual), "bond_path": type(scene.bonds).__name__}
@@ -118,12 +106,12 @@ def main():
 
     # profile of the default plate's static solve
     scene = gpd.scenes.plate_with_hole()
-    t_data = median_time(eqx.filter_jit(lambda s: (s.material.bond_data(s), stiffness_diagonal(s, s.material.bond_data(s)))),
+    t_data = timed(eqx.filter_jit(lambda s: (s.material.bond_data(s), stiffness_diagonal(s, s.material.bond_data(s)))),
                          scene, repeat=args.repeat)[1]
     _, t_mv = matvec_time(scene, repeat=20)
-    t_res = median_time(eqx.filter_jit(lambda s: residual_force(s.prescribed, s, s.material.bond_data(s))), scene,
+    t_res = timed(eqx.filter_jit(lambda s: residual_force(s.prescribed, s, s.material.bond_data(s))), scene,
                         repeat=args.repeat)[1]
-    first, t_solve = median_time(gpd.solve, scene, repeat=3)
+    first, t_solve = timed(gpd.solve, scene, repeat=3)
     iters = int(gpd.solve(scene).iterations)
     n_mv = 2 * iters  # BiCGStab: two operator applications per iteration
     prof = {"solve_s": t_solve, "compile_s": first - t_solve, "iterations": iters, "matvec_s": t_mv, "matvecs": n_mv,

@@ -25,6 +25,7 @@ import platform
 import time
 
 import numpy as np
+from _timing import timed
 
 RESULTS = pathlib.Path(__file__).parent / "results"
 
@@ -60,18 +61,6 @@ def _timeit(f):
     return time.perf_counter() - t0
 
 
-def timed(f, *args, repeat=5):
-    import jax
-
-    t0 = time.perf_counter()
-    jax.block_until_ready(f(*args))
-    compile_s = time.perf_counter() - t0
-    times = []
-    for _ in range(repeat):
-        t0 = time.perf_counter()
-        jax.block_until_ready(f(*args))
-        times.append(time.perf_counter() - t0)
-    return compile_s, float(np.median(times))
 
 
 def scipy_operator(scene, k):
