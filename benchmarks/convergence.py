@@ -18,7 +18,7 @@ import pathlib
 import jax
 import numpy as np
 
-FIELDS = ["model", "study", "dx", "m", "horizon", "particles", "bonds", "error_l2", "error_l2_interior", "kt", "fem_kt",
+FIELDS = ["model", "study", "dx", "m", "horizon", "particles", "bonds", "error_l2", "error_l2_interior", "kt", "fem_kt", "fem_kt_nonlocal",
           "fem_kt_at_probe", "mean_uy_top", "fem_mean_uy_top", "iterations", "residual", "converged", "time_setup_s", "time_solve_s"]
 
 

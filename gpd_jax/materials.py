@@ -104,8 +104,15 @@ class Material(eqx.Module):
     @abc.abstractmethod
     def bond_stiffness(self, scene: Scene, data):
         """A bond spring constant C_ij [N/m^6] (per unit volume squared, per metre of
-        relative displacement) bounding the model's stiffness: the Jacobi preconditioner and
-        the stable time step (Silling & Askari 2005) are built from it."""
+        relative displacement) estimating the model's stiffness: the Jacobi preconditioner is
+        built from it."""
+
+    def stiffness_bound(self, scene: Scene, data):
+        """A bond spring constant C_ij [N/m^6] whose Gershgorin sum bounds the model's
+        stiffness: 2 Σ_j C_ij V_j ≥ the largest eigenvalue of −∂f/∂u (per unit volume). The
+        stable time step (Silling & Askari 2005) and the fictitious density of adaptive dynamic
+        relaxation are built from it. Default: :meth:`bond_stiffness`."""
+        return self.bond_stiffness(scene, data)
 
 
 def _init(self, E, nu, density, thickness, plane):
@@ -315,6 +322,20 @@ class StateBased(Material):
         _, alpha = self._moduli()
         inv_m = 1.0 / m
         return alpha * f * scene.influence() * (scene.bonds.here(inv_m) + scene.bonds.neighbour(inv_m))
+
+    def stiffness_bound(self, scene: Scene, data):
+        # the deviatoric spring plus the Gershgorin row sum of the dilatation energy's Hessian,
+        # κ d² ω |ξ| (S_i/m_i² + S_j/m_j²) with S_i = Σ_k ω |ξ| V_k: without it the bound fails
+        # as ν → 1/2 (κ → ∞)
+        w, m, _ = data
+        bonds = scene.bonds
+        kappa, _ = self._moduli()
+        s = bonds.sum(w * bonds.length)
+        if scene.has_ghosts:
+            s = s[scene.ghost_source]
+        q = s / m**2
+        dil = kappa * self.dim**2 * scene.influence() * bonds.length * (bonds.here(q) + bonds.neighbour(q))
+        return self.bond_stiffness(scene, data) + dil
 
 
 def _dot(a, b):

@@ -38,6 +38,10 @@ def run_plate(dx=5e-4, m=3.0, model="bond", method="static", nu=None, *, side=0.
     Reported: ux, uy at the particle nearest each probe point (GPD and FEM at that particle),
     mean uy of the top row, σyy and
     Kt = σyy/σ0 at the particle nearest (r, 0) (nonlocal strain, :func:`postprocess.stress`),
+    with FEM's Kt at the hole edge, FEM's σyy/σ0 at that particle ("fem_kt_at_probe") and the
+    nonlocal stress of the FEM displacement sampled at the particles ("fem_kt_nonlocal": the
+    same estimator applied to the local solution, which separates the solution's error from
+    the estimator's),
     the relative L2 error of u against FEM at the plate's particles, overall and excluding a
     band δ wide along the free edges (left, right, hole), wall times (setup, compile, solve),
     the numbers of particles and bonds. ``split_compile`` solves twice so that the first
@@ -85,6 +89,7 @@ def run_plate(dx=5e-4, m=3.0, model="bond", method="static", nu=None, *, side=0.
     q["kt"] = q["sigma_yy(r,0)"] / sigma0
     q["fem_kt"] = fem_q["kt"]
     q["fem_kt_at_probe"] = float(ref.stress_at(x[i : i + 1])[0, 1, 1]) / sigma0
+    q["fem_kt_nonlocal"] = float(postprocess.stress(u_fem, scene)[i, 1, 1]) / sigma0
     q["error_l2"] = float(np.linalg.norm(diff) / np.linalg.norm(u_fem[plate]))
     q["error_l2_interior"] = float(np.linalg.norm(diff[~band]) / np.linalg.norm(u_fem[plate][~band]))
     q["iterations"] = int(sol.iterations)
@@ -104,7 +109,8 @@ def table(q: dict) -> str:
             rows.append(f"{c + name:<16}{q[c + name]:>14.5e}{q['fem_' + c + name]:>14.5e}")
     rows.append(f"{'mean uy top':<16}{q['mean_uy_top']:>14.5e}{q['fem_mean_uy_top']:>14.5e}")
     rows.append(f"{'Kt':<16}{q['kt']:>14.4f}{q['fem_kt']:>14.4f}   (GPD at the particle nearest (r,0), "
-                f"{np.round(q['stress_probe'], 6).tolist()}; FEM there: {q['fem_kt_at_probe']:.4f})")
+                f"{np.round(q['stress_probe'], 6).tolist()}; FEM there: {q['fem_kt_at_probe']:.4f}, "
+                f"nonlocal stress of the FEM field there: {q['fem_kt_nonlocal']:.4f})")
     rows.append(f"relative L2 error of u: {100 * q['error_l2']:.3f} % overall, {100 * q['error_l2_interior']:.3f} % away from free edges")
     rows.append(f"{q['particles']} particles, {q['bonds']} bonds; {q['method']}: {q['iterations']} iterations, "
                 f"residual {q['residual']:.2e}, converged {q['converged']}")

@@ -27,6 +27,9 @@ def test_plate_against_fem(coarse, reference):
     assert q["error_l2_interior"] <= q["error_l2"] * 1.05
     assert q["mean_uy_top"] == pytest.approx(q["fem_mean_uy_top"], rel=0.03)
     assert 2.0 < q["kt"] < q["fem_kt"]  # the nonlocal field flattens the peak (DESIGN.md §6)
+    # Most of Kt's gap is the estimator (nonlocal strain over δ at Δx/2 from the edge), not the
+    # solution: the same estimator applied to the FEM displacement lands much closer to GPD.
+    assert abs(q["kt"] - q["fem_kt_nonlocal"]) < 0.5 * abs(q["kt"] - q["fem_kt_at_probe"])
 
 
 def test_surface_correction_lowers_the_error(coarse, reference):

@@ -37,10 +37,16 @@ def _row():
     return gpd.Scene(p, neighbours.build(p, 3 * DX), M.Correspondence(E=1e9, nu=0.3, density=1000.0, thickness=0.01), 3 * DX)
 
 
-def _nearly_incompressible():
-    # LPS in plane strain at ν = 0.49: its bond stiffness (deviatoric part only) underestimates
-    # the dilatational stiffness, so the relaxation's fictitious mass is too small and it explodes
-    return _bar(M.StateBased(E=1e9, nu=0.49, density=1000.0, thickness=0.01, plane="plane_strain"))
+class _UnderestimatedBound(M.BondBased):
+    """Bond-based PD whose Gershgorin stiffness bound is 20× too small: the relaxation's
+    fictitious density is then too light and the iteration explodes (a blow-up trigger)."""
+
+    def stiffness_bound(self, scene, data):
+        return 0.05 * super().stiffness_bound(scene, data)
+
+
+def _exploding_relaxation():
+    return _bar(_UnderestimatedBound(E=1e9, density=1000.0, thickness=0.01))
 
 
 # --- shape tensors ------------------------------------------------------------------------------
@@ -102,7 +108,7 @@ def test_in_jit_blow_up_checks(bar):
     verlet = jax.jit(lambda E: gpd.solve(_with_E(bar, E), "verlet", steps=2000, dt=3 * dt_c, force_dt=True).u)
     with pytest.raises(Exception, match="the Verlet run blew up"):
         jax.block_until_ready(verlet(1e9))
-    scene = _nearly_incompressible()
+    scene = _exploding_relaxation()
     relax = jax.jit(lambda E: gpd.solve(_with_E(scene, E), "relaxation", max_steps=2000).u)
     with pytest.raises(Exception, match="the relaxation blew up"):
         jax.block_until_ready(relax(1e9))
@@ -119,7 +125,7 @@ def test_in_jit_blow_up_checks(bar):
 
 
 def test_relaxation_blow_up_names_iteration_and_particle_and_keeps_last_finite_state():
-    scene = _nearly_incompressible()
+    scene = _exploding_relaxation()
     with pytest.raises(gpd.solvers.BlowUpError, match=r"relaxation blew up .* up to iteration \d+: particle \d+ at x = \[") as info:
         gpd.solve(scene, "relaxation", max_steps=5000)
     sol = info.value.solution
@@ -164,10 +170,14 @@ def test_stable_time_step_is_on_the_safe_side_of_the_verlet_limit():
     w_max = np.sqrt(np.linalg.eigvalsh(K / np.sqrt(mass[:, None] * mass[None]))[-1])
     exact = 2.0 / w_max
     dt_c = float(gpd.stable_time_step(scene))
-    # safe side, always (a Gershgorin bound); but conservative: 0.61 of the limit here, which
-    # misses the 20 % target of issue 5 (see benchmarks/stability/timestep_sweep.py)
-    assert dt_c <= exact
-    assert dt_c >= 0.5 * exact
+    # the bound: safe side, always (Gershgorin), but conservative (0.61 of the limit here)
+    assert 0.5 * exact <= dt_c <= exact
+    # the spectral estimate: 0.9 of the power-iteration limit, within 20 % and on the safe side
+    dt_s = float(gpd.stable_time_step(scene, estimate="spectral"))
+    assert 0.8 * exact <= dt_s <= exact
+    assert float(gpd.solve(scene, "verlet", steps=1, stable_step="spectral").iterations) == 1  # its default dt is accepted
+    with pytest.raises(ValueError, match=r"exceeds the stable time step .*estimate 'bound'"):
+        gpd.solve(scene, "verlet", steps=1, dt=dt_s)  # above the bound: refused unless spectral
     rng = np.random.default_rng(0)
     u0 = jnp.asarray(1e-6 * rng.normal(size=(n, d)))
     ok = gpd.solve(scene, "verlet", steps=1000, dt=0.99 * exact, force_dt=True, u0=u0, record_energy=True)
@@ -176,6 +186,25 @@ def test_stable_time_step_is_on_the_safe_side_of_the_verlet_limit():
     bad = gpd.solve(scene, "verlet", steps=1000, dt=1.05 * exact, force_dt=True, u0=u0, checks=False)
     # the highest mode grows by |λ| ≈ 1.9 per step at ω dt = 2.1: overflow or a huge amplitude
     assert int(bad.history["first_bad_step"]) > 0 or float(jnp.abs(bad.u).max()) > 1e6 * float(jnp.abs(u0).max())
+
+
+@pytest.mark.parametrize("nu", [0.3, 0.49])
+def test_state_based_stiffness_bound_holds_up_to_incompressibility(nu):
+    """LPS in plane strain: the bound includes the dilatation (κ → ∞ as ν → 1/2), so the
+    stable step stays below the true Verlet limit 2/ω_max (dense eigenproblem, computed here)
+    and the relaxation converges instead of exploding (it did before the dilatational term)."""
+    scene = _bar(M.StateBased(E=1e9, nu=nu, density=1000.0, thickness=0.01, plane="plane_strain"))
+    n, d = scene.fixed.shape
+    free = np.flatnonzero(~np.asarray(scene.fixed).ravel())
+    vol = np.repeat(np.asarray(scene.volume), d)
+    jac = jax.jacfwd(lambda u: gpd.internal_force(u.reshape(n, d), scene).ravel())(jnp.zeros(n * d))
+    K = -(np.asarray(jac) * vol[:, None])[np.ix_(free, free)]
+    mass = float(scene.material.density) * vol[free]
+    A = K / np.sqrt(mass[:, None] * mass[None])
+    exact = 2.0 / np.sqrt(np.linalg.eigvalsh(0.5 * (A + A.T))[-1])
+    assert float(gpd.stable_time_step(scene)) <= exact
+    assert 0.8 * exact <= float(gpd.stable_time_step(scene, estimate="spectral")) <= exact
+    assert bool(gpd.solve(scene, "relaxation", max_steps=5000).converged)
 
 
 def _jittered_plate_error(dx, fraction, ref):

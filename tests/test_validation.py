@@ -150,6 +150,8 @@ CASES = [
     ("dt < 0", lambda: gpd.solve(_clamped(), "verlet", steps=3, dt=-1e-6), ValueError, r"dt must be finite and > 0, got -1e-06"),
     ("dt = nan", lambda: gpd.solve(_clamped(), "verlet", steps=3, dt=np.nan), ValueError, r"dt must be finite"),
     ("dt above the stable step", lambda: _dt_factor(1.01), ValueError, r"dt = .* exceeds the stable time step"),
+    ("unknown stable-step estimate", lambda: gpd.solve(_clamped(), "verlet", steps=3, stable_step="exact"), ValueError, r"stable_step.*'exact'"),
+    ("stable_time_step: unknown estimate", lambda: gpd.stable_time_step(_clamped(), estimate="eig"), ValueError, r"estimate must be one of \('bound', 'spectral'\); got 'eig'"),
     ("safety <= 0", lambda: gpd.solve(_clamped(), "verlet", steps=3, safety=0.0), ValueError, r"safety must be finite and > 0, got 0"),
     ("NaN initial velocity", lambda: gpd.solve(_clamped(), "verlet", steps=3, v0=jnp.full((32, 2), jnp.nan)), ValueError, r"v0 must be finite; entry \(\d+, 0\) is nan"),
     ("inf initial displacement", lambda: gpd.solve(_clamped(), "verlet", steps=3, u0=jnp.full((32, 2), jnp.inf)), ValueError, r"u0 must be finite"),

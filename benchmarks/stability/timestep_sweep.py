@@ -5,7 +5,8 @@
 For each factor f: energy drift per step (least-squares slope of E(t)/E0 per step) and the step
 at which the run blows up (None if it does not). The true limit of velocity Verlet, 2/ω_max with
 ω_max² the largest eigenvalue of M^{-1/2} K M^{-1/2} (K from jax.jacfwd of the internal force),
-is computed independently and compared with gpd_jax.stable_time_step. Writes
+is computed independently and compared with both estimates of gpd_jax.stable_time_step ("bound",
+the swept one, and "spectral"). Writes
 benchmarks/results/stability_timestep.json.
 """
 
@@ -33,6 +34,7 @@ def main():
     w_max = np.sqrt(np.linalg.eigvalsh(K / np.sqrt(mass[:, None] * mass[None]))[-1])
     exact = 2.0 / w_max
     dt_c = float(gpd.stable_time_step(scene))
+    dt_s = float(gpd.stable_time_step(scene, estimate="spectral"))
     u0 = jnp.asarray(1e-6 * np.random.default_rng(0).normal(size=(n, d)))
     rows = []
     for f in np.round(np.arange(0.5, 1.51, 0.05), 2):
@@ -58,11 +60,12 @@ def main():
     observed = 0.5 * (lo + hi) * dt_c
     summary = dict(particles=n, stable_time_step=dt_c, exact_limit=exact, ratio_computed_to_exact=dt_c / exact,
                    first_unstable_factor=first_bad, observed_limit=observed,
-                   ratio_computed_to_observed=dt_c / observed, steps=args.steps)
+                   ratio_computed_to_observed=dt_c / observed, spectral_time_step=dt_s,
+                   ratio_spectral_to_exact=dt_s / exact, ratio_spectral_to_observed=dt_s / observed, steps=args.steps)
     print(table(rows, ["factor", "dt_over_exact", "unstable", "blew_up_at", "drift_per_step", "max_rel_energy_error"]))
     print(f"\ncomputed stable step {dt_c:.4e} s; exact Verlet limit 2/ω_max = {exact:.4e} s; ratio {dt_c / exact:.3f}; "
           f"first unstable factor in the sweep {first_bad}; observed limit (bisection) {observed:.4e} s, "
-          f"computed/observed = {dt_c / observed:.3f}")
+          f"computed/observed = {dt_c / observed:.3f}; spectral estimate {dt_s:.4e} s, spectral/observed = {dt_s / observed:.3f}")
     write("stability_timestep", dict(summary=summary, rows=rows))
 
 

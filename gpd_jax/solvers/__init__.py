@@ -12,7 +12,7 @@ import numpy as np
 from .. import progress as _progress
 from .._checks import choice, finite_array, is_concrete, positive, positive_int, shape
 from ..scene import Scene
-from ._common import BlowUpError, Solution, report_non_finite, stable_time_step
+from ._common import STABLE_STEPS, BlowUpError, Solution, report_non_finite, stable_time_step
 from .relaxation import solve_relaxation
 from .static import solve_static
 from .verlet import solve_verlet
@@ -73,7 +73,7 @@ def _host_data_checks(scene: Scene) -> None:
 
 
 def solve(scene: Scene, method: str = "static", *, dt=None, steps: int | None = None, safety: float = 0.8,
-          force_dt: bool = False, progress=False, checks: bool = True, **options) -> Solution:
+          force_dt: bool = False, stable_step: str = "bound", progress=False, checks: bool = True, **options) -> Solution:
     """Solve a scene.
 
     Args:
@@ -84,6 +84,9 @@ def solve(scene: Scene, method: str = "static", *, dt=None, steps: int | None = 
             ``steps`` steps of ``dt`` [s]; default dt = ``safety`` × the stable step; options
             ``u0``, ``v0``, ``rho0``, ``record_energy``, ``checkpoint_every``, ``checkpoints``).
         force_dt: allow a ``dt`` above the stable time step of :func:`stable_time_step`.
+        stable_step: "verlet": the stable-step estimate of :func:`stable_time_step` that sets
+            the default dt and refuses larger ones: "bound" (Silling & Askari 2005, always safe,
+            about 0.6 of the true limit) or "spectral" (0.9 of the power-iteration limit).
         progress: "relaxation" and "verlet": show a progress bar (:mod:`gpd_jax.progress`):
             False (default), True, or "auto" (on in a terminal or notebook, off in CI).
         checks: the one switch of the value checks (default on). The arguments themselves are
@@ -115,19 +118,22 @@ def solve(scene: Scene, method: str = "static", *, dt=None, steps: int | None = 
         if steps is None or isinstance(steps, bool) or not isinstance(steps, int | np.integer) or int(steps) < 1:
             raise ValueError(f"steps must be a positive integer for method='verlet'; got {steps!r}")
         positive("safety", safety)
-        stable = stable_time_step(scene)
+        choice("stable_step", stable_step, STABLE_STEPS)
+        stable = stable_time_step(scene, estimate=stable_step)
         if dt is None:
             dt = safety * stable
         else:
             positive("dt", dt)
             if not force_dt and is_concrete(dt, stable) and float(dt) > float(stable):
                 raise ValueError(
-                    f"dt = {float(dt):.4g} s exceeds the stable time step {float(stable):.4g} s (Silling & Askari 2005); "
+                    f"dt = {float(dt):.4g} s exceeds the stable time step {float(stable):.4g} s (estimate {stable_step!r} of "
+                    "gpd_jax.stable_time_step); "
                     "lower dt or pass force_dt=True"
                 )
         show = _progress.wanted(progress)
         with _progress.bar("verlet", total=int(steps), unit="step", enabled=show):
-            sol = solve_verlet(scene, dt, int(steps), progress=show, checks=in_jit, check_dt=in_jit and not force_dt, **options)
+            sol = solve_verlet(scene, dt, int(steps), progress=show, checks=in_jit, check_dt=in_jit and not force_dt,
+                               stable_step=stable_step, **options)
             if show:
                 _progress.update(jax.device_get(sol.iterations))
         if checks and is_concrete(sol.u) and int(sol.history["first_bad_step"]) >= 0:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import equinox as eqx
+import jax
 import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Bool, Float, Int
@@ -71,23 +72,62 @@ def load_norm(scene: Scene, data):
     return jnp.linalg.norm(residual_force(lifted(scene), scene, data))
 
 
-def stiffness_diagonal(scene: Scene, data):
+def stiffness_diagonal(scene: Scene, data, bound: bool = False):
     """Estimate of diag(−∂(V f)/∂u) per component [N/m]: V_i Σ_j C_ij (ξ_a/|ξ|)² V_j, from the
-    material's bond stiffness C_ij. Used as the Jacobi preconditioner."""
+    material's bond stiffness C_ij (the Jacobi preconditioner), or from its Gershgorin
+    :meth:`~gpd_jax.materials.Material.stiffness_bound` with ``bound``."""
     bonds, vol = scene.bonds, scene.volume
-    c = scene.material.bond_stiffness(scene, data) * bonds.neighbour(vol)
+    material = scene.material
+    c = (material.stiffness_bound if bound else material.bond_stiffness)(scene, data) * bonds.neighbour(vol)
     n2 = (bonds.xi / bonds.length[..., None]) ** 2
     return vol[:, None] * bonds.sum(c[..., None] * n2)
 
 
-def stable_time_step(scene: Scene, data=None) -> Float[Array, ""]:
-    """Critical time step of explicit integration, Silling & Askari (2005):
-    Δt_c = min_i sqrt(2 ρ / Σ_j C_ij V_j) [s], with the material's bond stiffness C_ij
-    (for bond-based PD, C_ij = c ω g / |ξ|)."""
+#: The stable-step estimates of :func:`stable_time_step`.
+STABLE_STEPS = ("bound", "spectral")
+#: "spectral": the fraction of 2/ω̂ returned (ω̂ from power iteration approaches ω_max from below).
+SPECTRAL_SAFETY = 0.9
+
+
+def stable_time_step(scene: Scene, data=None, *, estimate: str = "bound", iterations: int = 100) -> Float[Array, ""]:
+    """Critical time step Δt_c [s] of explicit (velocity Verlet) integration.
+
+    ``estimate="bound"`` (default): Silling & Askari (2005), Δt_c = min_i sqrt(2ρ / Σ_j C_ij V_j)
+    with the material's Gershgorin stiffness bound C_ij (:meth:`Material.stiffness_bound`;
+    for bond-based PD C_ij = c ω g / |ξ|). Always on the safe side, but conservative (0.6 of
+    the true limit on a regular grid).
+
+    ``estimate="spectral"``: the true limit of velocity Verlet is 2/ω_max, with ω_max² the largest
+    eigenvalue of M^{-1/2} K M^{-1/2} (K = −∂(V f)/∂u on the free components, M = ρV). ω̂ is
+    estimated by ``iterations`` power iterations on the linearised internal force (a fixed
+    pseudo-random start); it approaches ω_max from below, so the step returned is
+    ``SPECTRAL_SAFETY`` (0.9) × 2/ω̂, and never less than the bound. Costs ``iterations``
+    force evaluations; differentiable and jit-compatible like the bound.
+    """
+    if estimate not in STABLE_STEPS:
+        raise ValueError(f"estimate must be one of {STABLE_STEPS}; got {estimate!r}")
     data = scene.material.bond_data(scene) if data is None else data
-    bonds = scene.bonds
-    c = scene.material.bond_stiffness(scene, data) * bonds.neighbour(scene.volume)
-    return jnp.sqrt(2 * scene.material.density / jnp.max(bonds.sum(c)))
+    bonds, density = scene.bonds, scene.material.density
+    c = scene.material.stiffness_bound(scene, data) * bonds.neighbour(scene.volume)
+    bound = jnp.sqrt(2 * density / jnp.max(bonds.sum(c)))
+    if estimate == "bound":
+        return bound
+    free = ~scene.fixed
+    vol = scene.volume[:, None]
+    root_mass = jnp.sqrt(density * vol)
+    _, f_lin = jax.linearize(lambda u: internal_force(scene.constrain(u), scene, data), lifted(scene))
+
+    def operator(z):  # M^{-1/2} K M^{-1/2} z on the free components
+        return jnp.where(free, -vol * f_lin(jnp.where(free, z / root_mass, 0.0)) / root_mass, 0.0)
+
+    def power(_, z):
+        y = operator(z)
+        return y / jnp.maximum(jnp.linalg.norm(y), jnp.finfo(y.dtype).tiny)
+
+    z0 = jnp.where(free, jax.random.normal(jax.random.key(0), free.shape, root_mass.dtype), 0.0)
+    z = jax.lax.fori_loop(0, iterations, power, z0 / jnp.linalg.norm(z0))
+    omega = jnp.sqrt(jnp.linalg.norm(operator(z)))  # ||A z|| ≤ λ_max for |z| = 1
+    return jnp.maximum(bound, SPECTRAL_SAFETY * 2.0 / jnp.maximum(omega, jnp.finfo(omega.dtype).tiny))
 
 
 def report_non_finite(u, scene: Scene, step=None) -> None:

@@ -20,7 +20,7 @@ EXPLODE = 1e8
 def solve_relaxation(scene: Scene, *, rtol: float = 1e-8, max_steps: int = 200_000, chunk: int = 200,
                      tangent_rtol: float = 1e-12, progress: bool = False, checks: bool = False) -> Solution:
     """Adaptive dynamic relaxation with Δt = 1 and the fictitious diagonal density
-    Λ_ii = ¼ Δt² Σ_j |K_ij| (Gershgorin bound from the bond stiffness, twice the diagonal):
+    Λ_ii = ¼ Δt² Σ_j |K_ij| (Gershgorin bound from the material's stiffness bound, twice the diagonal):
 
         c^n = 2 sqrt((u^n·K^n u^n)/(u^n·u^n)),  K^n_ii = −(F_i^n − F_i^{n−1}) / (Λ_ii Δt v_i^{n−½}),
         v^{n+½} = ((2 − c^n Δt) v^{n−½} + 2 Δt F^n / Λ) / (2 + c^n Δt),  u^{n+1} = u^n + Δt v^{n+½},
@@ -43,7 +43,7 @@ def solve_relaxation(scene: Scene, *, rtol: float = 1e-8, max_steps: int = 200_0
         data = in_jit_checks(scene, data, data)
     free = ~scene.fixed
     vol = scene.volume[:, None]
-    lam = jnp.where(free, 0.25 * 2.0 * stiffness_diagonal(scene, data), 1.0)
+    lam = jnp.where(free, 0.25 * 2.0 * stiffness_diagonal(scene, data, bound=True), 1.0)
     scale = jnp.maximum(load_norm(scene, data), jnp.finfo(lam.dtype).tiny)
 
     def force(u):

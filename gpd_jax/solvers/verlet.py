@@ -17,7 +17,7 @@ from ._common import Solution, in_jit_checks, lifted, load_norm, residual_force,
 @eqx.filter_jit
 def solve_verlet(scene: Scene, dt, steps: int, *, u0=None, v0=None, rho0=None, record_energy: bool = False,
                  checkpoint_every: int | None = None, checkpoints: int | None = None, progress: bool = False,
-                 checks: bool = False, check_dt: bool = False) -> Solution:
+                 checks: bool = False, check_dt: bool = False, stable_step: str = "bound") -> Solution:
     """Velocity Verlet for ρ0 dv/dt = f_int(u) + b, du/dt = v (and dρ/dt of the continuity
     equation when the scene switches it on):
 
@@ -40,18 +40,18 @@ def solve_verlet(scene: Scene, dt, steps: int, *, u0=None, v0=None, rho0=None, r
     (not with ``checkpoints``).
 
     ``checks`` compiles the in-jit checks of :func:`gpd_jax.solve` (material data, and an error
-    if the run blew up); ``check_dt`` an error if ``dt`` exceeds :func:`stable_time_step` (for
-    a traced dt or stiffness, which the host cannot check).
+    if the run blew up); ``check_dt`` an error if ``dt`` exceeds :func:`stable_time_step` with
+    ``estimate=stable_step`` (for a traced dt or stiffness, which the host cannot check).
     """
     material = scene.material
     data = material.bond_data(scene)
     if checks:
         data = in_jit_checks(scene, data, data)
     if check_dt:
-        stable = jax.lax.stop_gradient(stable_time_step(scene, data))
+        stable = jax.lax.stop_gradient(stable_time_step(scene, data, estimate=stable_step))
         dt = jnp.asarray(dt, scene.prescribed.dtype)  # error_if needs an array to attach to
         dt = eqx.error_if(dt, jax.lax.stop_gradient(dt) > stable, "dt exceeds the stable time step of "
-                          "gpd_jax.stable_time_step (Silling & Askari 2005); lower dt or pass force_dt=True")
+                          "gpd_jax.stable_time_step; lower dt or pass force_dt=True")
     vol = scene.volume
     rho_ref = material.density
     fixed = scene.fixed
