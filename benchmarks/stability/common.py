@@ -26,15 +26,16 @@ def stiffness_and_mass(scene):
     return K, float(scene.material.density) * vol[free], free
 
 
-def jittered_plate(dx: float, m: float, fraction: float, *, seed: int = 0, dtype=None):
+def jittered_plate(dx: float, m: float, fraction: float, *, seed: int = 0, dtype=None, model: str = "bond"):
     """The reference plate (rigid clamp) with every particle moved by a uniform random offset of
     up to ``fraction`` × Δx in each coordinate, volumes kept (Δx² t). Plate particles stay in the
     square and outside the hole (an offset that would leave them is dropped), so that the FEM
-    reference is defined at every particle. ``fraction = 0`` is the regular plate."""
+    reference is defined at every particle. ``fraction = 0`` is the regular plate; ``model`` is
+    a name of :data:`gpd_jax.materials.MODELS` (ν = 1/3)."""
     from gpd_jax import geometry, neighbours, scenes
     from gpd_jax.scene import Dirichlet, Scene, Traction
 
-    base = scenes.plate_with_hole(dx, m, clamp="rigid")
+    base = scenes.plate_with_hole(dx, m, model, clamp="rigid")
     P = scenes.PLATE
     x = np.asarray(base.particles.x, dtype=np.float64).copy()
     rng = np.random.default_rng(seed)
