@@ -113,10 +113,11 @@ def test_verlet_gradient_matches_central_differences():
     fd = (f(E * (1 + 1e-4)) - f(E * (1 - 1e-4))) / (2e-4 * E)
     print(f"\nVerlet, 2000 steps: dU/dE AD {float(g):.8e}, FD {float(fd):.8e}")
     assert float(abs(g / fd - 1)) <= 1e-4
-    # binomial checkpointing with 8 stored states gives the same derivative
+    # binomial checkpointing with 8 stored states gives the same value and derivative
     f8 = lambda E: gpd.solve(eqx.tree_at(lambda s: s.material.E, scene, E), "verlet", steps=2000, dt=dt, checkpoints=8).u[tip, 1].mean()
-    np.testing.assert_allclose(f8(E), f(E), rtol=1e-12)
-    np.testing.assert_allclose(jax.grad(f8)(E), g, rtol=1e-10)
+    v8, g8 = jax.value_and_grad(f8)(E)
+    np.testing.assert_allclose(v8, f(E), rtol=1e-12)
+    np.testing.assert_allclose(g8, g, rtol=1e-10)
 
 
 def test_batched_solves_over_horizons_in_one_compiled_call(scenes):
