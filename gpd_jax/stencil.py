@@ -103,6 +103,12 @@ class GridStencil(Bonds):
         """Number of nodes G in the bond arrays' node axis."""
         return int(np.shape(self.mask)[1])
 
+    def grid_nodes(self):
+        """Flat (C-order) index of every particle's node in the unpadded grid of ``shape``, (N,)."""
+        padded = tuple(n + 2 * self.reach for n in self.shape)
+        coords = jnp.unravel_index(self._base + self.cell, padded)
+        return jnp.ravel_multi_index(tuple(c - self.reach for c in coords), self.shape, mode="clip")
+
     def _padded(self, f):
         """Point function (N, ...) on the flat padded grid (G_p, ...); 0 on unoccupied nodes."""
         return jnp.take(f, self.particle_of_node, axis=0, mode="fill", fill_value=0)

@@ -14,14 +14,14 @@ from .._checks import choice, finite_array, is_concrete, positive, positive_int,
 from ..scene import Scene
 from ._common import STABLE_STEPS, BlowUpError, Solution, report_non_finite, stable_time_step
 from .relaxation import solve_relaxation
-from .static import solve_static
+from .static import PRECONDITIONERS, choose_preconditioner, solve_static
 from .verlet import solve_verlet
 
 METHODS = ("static", "relaxation", "verlet")
 
 #: the options each method accepts (besides dt, steps, safety, force_dt and checks)
 OPTIONS = {
-    "static": ("rtol", "max_steps", "krylov", "restart"),
+    "static": ("rtol", "max_steps", "krylov", "restart", "preconditioner"),
     "relaxation": ("rtol", "max_steps", "chunk", "tangent_rtol"),
     "verlet": ("u0", "v0", "rho0", "record_energy", "checkpoint_every", "checkpoints"),
 }
@@ -43,6 +43,9 @@ def _check_options(scene: Scene, method: str, options: dict) -> None:
             positive_int(key, options[key], allow_none=True)
     if "krylov" in options:
         choice("krylov", options["krylov"], ("auto", "cg", "bicgstab", "gmres"))
+    if "preconditioner" in options:
+        choice("preconditioner", options["preconditioner"], PRECONDITIONERS)
+        choose_preconditioner(scene, options["preconditioner"])
     n, d = scene.fixed.shape
     for key, expected in (("u0", (n, d)), ("v0", (n, d)), ("rho0", (n,))):
         if options.get(key) is not None:
@@ -79,7 +82,7 @@ def solve(scene: Scene, method: str = "static", *, dt=None, steps: int | None = 
     Args:
         scene: the problem.
         method: "static" (matrix-free Krylov, options ``rtol``, ``max_steps``, ``krylov``,
-            ``restart``), "relaxation" (adaptive dynamic relaxation, options ``rtol``,
+            ``restart``, ``preconditioner``), "relaxation" (adaptive dynamic relaxation, options ``rtol``,
             ``max_steps``, ``chunk``, ``tangent_rtol``) or "verlet" (explicit dynamics for
             ``steps`` steps of ``dt`` [s]; default dt = ``safety`` × the stable step; options
             ``u0``, ``v0``, ``rho0``, ``record_energy``, ``checkpoint_every``, ``checkpoints``).

@@ -1,0 +1,76 @@
+"""The geometric multigrid preconditioner of the static solve (gpd_jax.solvers.multigrid)."""
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import gpd_jax as gpd
+from gpd_jax.solvers import multigrid
+
+
+@pytest.fixture(scope="module")
+def plate():
+    return gpd.scenes.plate_with_hole(1e-3, 3.0, "bond")
+
+
+def test_spring_network_has_rigid_modes_and_passes_the_patch_test():
+    # L u = 0 for a translation and, away from the edges, for any linear field
+    occupied = jnp.ones((9, 8), bool)
+    free = jnp.ones((9, 8, 2), bool)
+    x = jnp.stack(jnp.meshgrid(jnp.arange(9.0), jnp.arange(8.0), indexing="ij"), -1)
+    shift = jnp.broadcast_to(jnp.array([0.3, -0.2]), (9, 8, 2))
+    np.testing.assert_allclose(multigrid._apply(shift, occupied, free), 0.0, atol=1e-12)
+    linear = x @ jnp.array([[0.1, 0.05], [0.02, -0.07]]).T
+    np.testing.assert_allclose(multigrid._apply(linear, occupied, free)[1:-1, 1:-1], 0.0, atol=1e-12)
+
+
+def test_vcycle_is_symmetric_positive_definite_and_identity_free_on_fixed_components(plate):
+    vcycle = jax.jit(lambda r: multigrid.GridVCycle(plate.bonds, plate.fixed)(r))
+    rng = np.random.default_rng(0)
+    a, b = (jnp.asarray(rng.normal(size=plate.fixed.shape)) for _ in range(2))
+    ma, mb = vcycle(a), vcycle(b)
+    assert float(jnp.vdot(ma, b)) == pytest.approx(float(jnp.vdot(a, mb)), rel=1e-12)
+    assert float(jnp.vdot(ma, a)) > 0 and float(jnp.vdot(mb, b)) > 0
+    assert bool(jnp.all(jnp.where(plate.fixed, ma, 0.0) == 0.0))  # no correction on prescribed components
+
+
+def test_grid_nodes_match_the_particles_grid_coordinates(plate):
+    idx = gpd.stencil.grid_indices(plate.particles)
+    np.testing.assert_array_equal(np.asarray(plate.bonds.grid_nodes()), np.ravel_multi_index(tuple(idx.T), plate.bonds.shape))
+
+
+@pytest.mark.parametrize("model", ["bond", "lps"])
+def test_multigrid_static_solve_matches_jacobi_in_far_fewer_iterations(model):
+    # bond: mirrored clamp, BiCGStab; LPS: rigid clamp, CG
+    scene = gpd.scenes.plate_with_hole(1e-3, 3.0, model)
+    jacobi = gpd.solve(scene, "static", preconditioner="jacobi", rtol=1e-10)
+    mg = gpd.solve(scene, "static", preconditioner="multigrid", rtol=1e-10)
+    assert bool(mg.converged) and float(mg.residual) < 1e-9
+    np.testing.assert_allclose(mg.u, jacobi.u, rtol=0, atol=1e-8 * float(jnp.abs(jacobi.u).max()))
+    assert int(mg.iterations) < 0.4 * int(jacobi.iterations)
+    assert gpd.solvers.choose_preconditioner(scene, "auto") == "multigrid"  # "auto" takes it on a grid
+
+
+def test_multigrid_gradients_and_batches_match_jacobi():
+    scene = gpd.scenes.plate_with_hole(1e-3, 3.0, "bond")
+    top = scene.sets["top"]
+
+    def mean_uy(E, preconditioner):
+        s = eqx.tree_at(lambda s: s.material.E, scene, E)
+        return gpd.solvers.solve_static(s, rtol=1e-11, preconditioner=preconditioner).u[top, 1].mean()
+
+    E = scene.material.E
+    g = {p: jax.grad(mean_uy)(E, p) for p in ("jacobi", "multigrid")}
+    assert float(g["multigrid"]) == pytest.approx(float(g["jacobi"]), rel=1e-8)
+    Es = jnp.array([150e9, 250e9])
+    batch = jax.vmap(lambda e: mean_uy(e, "multigrid"))(Es)
+    np.testing.assert_allclose(batch, [mean_uy(e, "jacobi") for e in Es], rtol=1e-8)
+
+
+def test_multigrid_needs_a_grid():
+    cloud = gpd.scenes.plate_with_hole(1e-3, 3.0, "bond", bonds="gather")
+    with pytest.raises(ValueError, match="preconditioner='multigrid' needs particles on a regular grid"):
+        gpd.solve(cloud, "static", preconditioner="multigrid")
+    assert bool(gpd.solve(cloud, "static").converged)  # "auto" falls back to Jacobi
