@@ -12,30 +12,136 @@ from ..scene import Scene
 from ._common import Solution, error_if_not_finite, in_jit_checks, lifted, load_norm, residual_force, stiffness_diagonal
 
 
+#: the most refinement passes of :func:`krylov_solve` (each one must halve the residual)
+MAX_REFINEMENTS = 30
+
+
+def _inner_solver(krylov: str, rtol, atol, max_steps, restart: int):
+    tol = dict(rtol=rtol, atol=atol, norm=lx.internal.two_norm, max_steps=max_steps)
+    if krylov == "cg":
+        return lx.CG(**tol)
+    if krylov == "bicgstab":
+        return lx.BiCGStab(**tol)
+    return lx.GMRES(**tol, restart=restart, stagnation_iters=restart)
+
+
+def _bicgstab(mv, b, *, rtol, atol, max_steps):
+    """BiCGStab (van der Vorst 1992; the iteration of ``lineax.BiCGStab``) for A y = b, stopping
+    when ||r / (atol + rtol |b|)||₂ <= 1 for its recursive residual r, after ``max_steps``
+    iterations, or at a breakdown (ρ, ω or rᵀv exactly zero, or a non-finite iterate). Used for
+    float32: lineax 0.1.1 then declares a breakdown whenever ρ, α or ω is below 1e-16 (negative
+    values included, which are legitimate), which stopped float32 BiCGStab after ~20 iterations
+    on the plate. Returns (y, iterations)."""
+    scale = atol + rtol * jnp.abs(b)
+    dot = jnp.vdot
+
+    def cond(c):
+        y, r, _, _, rho, _, _, step, ok = c
+        return ok & (lx.internal.two_norm(r / scale) > 1) & (step < max_steps)
+
+    def body(c):
+        y, r, alpha, omega, rho, p, v, step, _ = c
+        rho_new = dot(b, r)
+        beta = (rho_new / rho) * (alpha / omega)
+        p = r + beta * (p - omega * v)
+        v = mv(p)
+        alpha = rho_new / dot(b, v)
+        s_ = r - alpha * v
+        t = mv(s_)
+        omega = dot(s_, t) / dot(t, t)
+        y_new = y + alpha * p + omega * s_
+        r_new = s_ - omega * t
+        ok = (rho_new != 0) & (omega != 0) & jnp.isfinite(omega) & jnp.isfinite(alpha) & jnp.all(jnp.isfinite(y_new))
+        y, r = jnp.where(ok, y_new, y), jnp.where(ok, r_new, r)
+        return y, r, alpha, omega, rho_new, p, v, step + 1, ok
+
+    one = jnp.ones((), b.dtype)
+    zero = jnp.zeros_like(b)
+    init = (zero, b, one, one, one, zero, zero, jnp.asarray(0), jnp.asarray(True))
+    y, *_, step, _ = jax.lax.while_loop(cond, body, init)
+    return y, step
+
+
 def krylov_solve(matvec, b, *, krylov: str, rtol: float, max_steps: int, restart: int = 100):
-    """x with matvec(x) = b by a lineax Krylov method, differentiable by the implicit function
-    theorem (``lax.custom_linear_solve``: tangents and cotangents cost one more solve each).
+    """x with matvec(x) = b by a lineax Krylov method with iterative refinement, differentiable
+    by the implicit function theorem (``lax.custom_linear_solve``: tangents and cotangents cost
+    one more solve each, by the same method).
 
     Every solve — the primal one and those of its derivatives — is measured against its own
-    right-hand side: ||r|| <= rtol ||rhs|| (two-norm, elementwise guard rtol/√n), so derivatives
-    with respect to parameters of any unit (E in Pa, δ in m) are as accurate as the solution.
-    Returns (x, (iterations, lineax result)).
+    right-hand side: ||r / (rtol (||b||/√n + |b|))||₂ <= 1 for the *true* residual r = b − A x
+    (lineax's criterion with its elementwise guard rtol ||b||/√n: ||r|| <= 2 rtol ||b|| at most,
+    about rtol ||b||/√n for a load on a few particles), so derivatives with respect to
+    parameters of any unit (E in Pa, δ in m) are as accurate as the solution.
+
+    Iterative refinement (e.g. Higham, *Accuracy and Stability of Numerical Algorithms*, §12):
+    pass k recomputes the true residual r_k = b − A x_k, solves A d = r_k by the Krylov method
+    to the relative tolerance τ_k = max(rtol ||b|| / ||r_k||, 1000 ε) (guard max(τ_k/√n, 1000 ε);
+    ε the machine epsilon of the dtype) within the iterations left of ``max_steps`` (passes
+    after the first: at most max(2 × the iterations so far, 50)), and accepts x_k + d only if it is finite
+    and lowers ||r||. It stops when the criterion holds, when a pass fails to halve ||r||
+    (stagnation at the precision's floor, or a Krylov breakdown), after ``max_steps`` Krylov
+    iterations in all or after :data:`MAX_REFINEMENTS` passes; the best finite iterate is
+    returned. In float64 the first pass is the unrefined Krylov solve, bit for bit, and meets
+    rtol = 1e-8 by itself (one extra matvec). In float32 a single Krylov run stagnates (its
+    recursive residual drifts from the true one, and lineax also asks the update to be small)
+    or breaks down; the passes reach the float32 floor of the true residual (~2e-5 relative on
+    the plate) in about as many iterations as float64 needs, with u within ~1e-6 of float64's,
+    and ``converged`` then says False (the caller warns).
+
+    CG sees the operator multiplied by 200 n (n = b.size): in exact arithmetic this changes none
+    of its iterates but turns lineax's breakdown test |pᵀAp| > 200 ε n |rᵀr| (meant for ||A|| ~ n) into
+    pᵀAp > ε rᵀr for the Jacobi-scaled operators here (||A|| = O(1)), which float32 CG failed
+    (NaN) from Δx = 0.5 mm on.
+    Returns (x, (iterations, converged)): Krylov iterations in all passes and whether the
+    criterion holds for the returned x (not the Krylov method's recursive residual).
     """
     structure = jax.eval_shape(lambda: b)
+    n = b.size
     tags = (lx.symmetric_tag, lx.positive_semidefinite_tag) if krylov == "cg" else ()
-    tol = dict(rtol=rtol, atol=rtol / b.size**0.5, norm=lx.internal.two_norm, max_steps=max_steps)
-    if krylov == "cg":
-        solver = lx.CG(**tol)
-    elif krylov == "bicgstab":
-        solver = lx.BiCGStab(**tol)
-    else:
-        solver = lx.GMRES(**tol, restart=restart, stagnation_iters=restart)
+    gain = 200.0 * n if krylov == "cg" else 1.0
+    floor = 1000.0 * float(jnp.finfo(b.dtype).eps)
+    own_bicgstab = krylov == "bicgstab" and b.dtype == jnp.float32
 
     def solve(mv, rhs):
         norm = jnp.linalg.norm(rhs)
         scale = jnp.where(norm > 0, norm, 1.0)
-        sol = lx.linear_solve(lx.FunctionLinearOperator(mv, structure, tags=tags), rhs / scale, solver, throw=False)
-        return sol.value * scale, (sol.stats["num_steps"], sol.result)
+        bh = rhs / scale  # ||bh|| = 1
+        weight = rtol * (1.0 / n**0.5 + jnp.abs(bh))
+        op = lx.FunctionLinearOperator(lambda z: gain * mv(z), structure, tags=tags)
+
+        def measure(x):
+            r = bh - mv(x)
+            return r, jnp.linalg.norm(r), lx.internal.two_norm(r / weight)
+
+        def cond(state):
+            _, _, _, crit, steps, passes, stalled = state
+            return (crit > 1) & ~stalled & (steps < max_steps) & (passes < MAX_REFINEMENTS)
+
+        def body(state):
+            x, r, rn, crit, steps, passes, _ = state
+            first = passes == 0  # the Krylov solve of the unrefined method, bit for bit
+            rn = jnp.where(first, 1.0, rn).astype(bh.dtype)
+            rhs_k = jnp.where(first, bh, r / rn)
+            tol = jnp.maximum(rtol / rn, floor).astype(bh.dtype)
+            cap = jnp.where(passes == 0, max_steps, jnp.minimum(max_steps - steps, jnp.maximum(2 * steps, 50)))
+            solver = _inner_solver(krylov, tol, jnp.maximum(tol / n**0.5, floor), cap, restart)
+            if own_bicgstab:
+                y, its = _bicgstab(mv, rhs_k, rtol=tol, atol=jnp.maximum(tol / n**0.5, floor), max_steps=cap)
+            else:
+                sol = lx.linear_solve(op, rhs_k, solver, throw=False)
+                y, its = sol.value, sol.stats["num_steps"]
+            x_new = x + y * (gain * rn)
+            r_new, rn_new, crit_new = measure(x_new)
+            ok = jnp.isfinite(rn_new) & jnp.all(jnp.isfinite(x_new)) & (rn_new < rn)
+            keep = lambda new, old: jnp.where(ok, new, old)  # noqa: E731
+            return (keep(x_new, x), keep(r_new, r), keep(rn_new, rn), keep(crit_new, crit),
+                    steps + its, passes + 1, ~(rn_new <= 0.5 * rn))
+
+        x0 = jnp.zeros_like(bh)
+        r0, rn0, crit0 = measure(x0)
+        state = (x0, r0, rn0, crit0, jnp.asarray(0), jnp.asarray(0), jnp.asarray(False))
+        x, _, _, crit, steps, _, _ = jax.lax.while_loop(cond, body, state)
+        return x * scale, (steps, crit <= 1)
 
     return jax.lax.custom_linear_solve(matvec, b, solve, solve, symmetric=krylov == "cg", has_aux=True)
 
@@ -69,7 +175,10 @@ def solve_static(scene: Scene, *, rtol: float = 1e-8, max_steps: int = 20_000, k
     the linear models), applied matrix-free and scaled symmetrically by the Jacobi diagonal
     (equivalent to Jacobi-preconditioned Krylov); ``rtol`` bounds ||D^{-1/2} r|| / ||D^{-1/2} b||.
     ``krylov``: "cg", "bicgstab", "gmres" (restarted every ``restart`` iterations) or "auto"
-    (:func:`choose_krylov`). Differentiable with respect to every float leaf of the scene by the
+    (:func:`choose_krylov`). The Krylov method runs inside iterative refinement
+    (:func:`krylov_solve`), which makes float32 solves finite and as accurate as float32
+    allows; ``iterations`` counts the Krylov iterations of all passes, ``converged`` tests the
+    true residual. Differentiable with respect to every float leaf of the scene by the
     implicit function theorem (:func:`krylov_solve`): no iteration is stored. ``checks``
     compiles the in-jit checks (material data, finite result) of :func:`gpd_jax.solve`.
     """
@@ -81,11 +190,11 @@ def solve_static(scene: Scene, *, rtol: float = 1e-8, max_steps: int = 20_000, k
     _, f_lin = jax.linearize(lambda u: internal_force(scene.constrain(u), scene, data), u_d)
     matvec, s = scaled_operator(scene, data, lambda du: -vol * f_lin(du))
     b = s * residual_force(u_d, scene, data)
-    z, (steps, result) = krylov_solve(matvec, b, krylov=choose_krylov(scene, krylov), rtol=rtol, max_steps=max_steps, restart=restart)
+    z, (steps, converged) = krylov_solve(matvec, b, krylov=choose_krylov(scene, krylov), rtol=rtol, max_steps=max_steps, restart=restart)
     u = scene.constrain(u_d + jnp.where(~scene.fixed, s * z, 0.0))
     r = jnp.linalg.norm(residual_force(u, scene, data)) / jnp.maximum(load_norm(scene, data), jnp.finfo(u.dtype).tiny)
     if checks:  # a NaN load or stiffness can leave u finite (Krylov stops at once) but not the residual
         u = error_if_not_finite(u, "the static solve's displacement")
         u = eqx.error_if(u, ~jnp.isfinite(r), "the static solve's residual is not finite (a non-finite load, "
                          "prescribed value or material parameter)")
-    return Solution(u=u, v=jnp.zeros_like(u), rho=None, iterations=steps, residual=r, converged=result == lx.RESULTS.successful)
+    return Solution(u=u, v=jnp.zeros_like(u), rho=None, iterations=steps, residual=r, converged=converged)
