@@ -77,7 +77,9 @@ def krylov_solve(matvec, b, *, krylov: str, rtol: float, max_steps: int, restart
     pass k recomputes the true residual r_k = b − A x_k, solves A d = r_k by the Krylov method
     to the relative tolerance τ_k = max(rtol ||b|| / ||r_k||, 1000 ε) (guard max(τ_k/√n, 1000 ε);
     ε the machine epsilon of the dtype) within the iterations left of ``max_steps`` (passes
-    after the first: at most max(2 × the iterations so far, 50)), and accepts x_k + d only if it is finite
+    after the first: at most max(2 × the iterations so far, 50); the first one in a precision
+    coarser than float64: at most max(4√n, 100), about twice what CG needs for a 1e-4 reduction
+    on the plate, whose √κ grows as 1/Δx ∝ √n), and accepts x_k + d only if it is finite
     and lowers ||r||. It stops when the criterion holds, when a pass fails to halve ||r||
     (stagnation at the precision's floor, or a Krylov breakdown), after ``max_steps`` Krylov
     iterations in all or after :data:`MAX_REFINEMENTS` passes; the best finite iterate is
@@ -101,6 +103,8 @@ def krylov_solve(matvec, b, *, krylov: str, rtol: float, max_steps: int, restart
     gain = 200.0 * n if krylov == "cg" else 1.0
     floor = 1000.0 * float(jnp.finfo(b.dtype).eps)
     own_bicgstab = krylov == "bicgstab" and b.dtype == jnp.float32
+    # a first pass that cannot reach its tolerance (float32 floor) must not spend all max_steps
+    first_cap = max_steps if floor < 1e-9 else min(max_steps, max(int(4 * n**0.5), 100))
 
     def solve(mv, rhs):
         norm = jnp.linalg.norm(rhs)
@@ -123,7 +127,7 @@ def krylov_solve(matvec, b, *, krylov: str, rtol: float, max_steps: int, restart
             rn = jnp.where(first, 1.0, rn).astype(bh.dtype)
             rhs_k = jnp.where(first, bh, r / rn)
             tol = jnp.maximum(rtol / rn, floor).astype(bh.dtype)
-            cap = jnp.where(passes == 0, max_steps, jnp.minimum(max_steps - steps, jnp.maximum(2 * steps, 50)))
+            cap = jnp.where(passes == 0, first_cap, jnp.minimum(max_steps - steps, jnp.maximum(2 * steps, 50)))
             solver = _inner_solver(krylov, tol, jnp.maximum(tol / n**0.5, floor), cap, restart)
             if own_bicgstab:
                 y, its = _bicgstab(mv, rhs_k, rtol=tol, atol=jnp.maximum(tol / n**0.5, floor), max_steps=cap)
