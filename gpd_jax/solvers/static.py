@@ -81,7 +81,9 @@ def krylov_solve(matvec, b, *, krylov: str, rtol: float, max_steps: int, restart
     coarser than float64: at most max(4√n, 100), about twice what CG needs for a 1e-4 reduction
     on the plate, whose √κ grows as 1/Δx ∝ √n), and accepts x_k + d only if it is finite
     and lowers ||r||. It stops when the criterion holds, when a pass fails to halve ||r||
-    (stagnation at the precision's floor, or a Krylov breakdown), after ``max_steps`` Krylov
+    (stagnation at the precision's floor, or a Krylov breakdown) — unless it only ran out of
+    its cap while ||r|| / ||b|| >= (1000 ε)^½ (too early for the floor: the next pass, with a
+    larger cap, starts again from the best iterate), after ``max_steps`` Krylov
     iterations in all or after :data:`MAX_REFINEMENTS` passes; the best finite iterate is
     returned. In float64 the first pass is the unrefined Krylov solve, bit for bit, and meets
     rtol = 1e-8 by itself (one extra matvec). In float32 a single Krylov run stagnates (its
@@ -139,7 +141,7 @@ def krylov_solve(matvec, b, *, krylov: str, rtol: float, max_steps: int, restart
             ok = jnp.isfinite(rn_new) & jnp.all(jnp.isfinite(x_new)) & (rn_new < rn)
             keep = lambda new, old: jnp.where(ok, new, old)  # noqa: E731
             return (keep(x_new, x), keep(r_new, r), keep(rn_new, rn), keep(crit_new, crit),
-                    steps + its, passes + 1, ~(rn_new <= 0.5 * rn))
+                    steps + its, passes + 1, ~(rn_new <= 0.5 * rn) & ((its < cap) | (rn < floor**0.5)))
 
         x0 = jnp.zeros_like(bh)
         r0, rn0, crit0 = measure(x0)
