@@ -31,7 +31,7 @@ def _bicgstab(mv, b, *, rtol, atol, max_steps):
     iterations, or at a breakdown (ρ, ω or rᵀv exactly zero, or a non-finite iterate). Used for
     float32: lineax 0.1.1 then declares a breakdown whenever ρ, α or ω is below 1e-16 (negative
     values included, which are legitimate), which stopped float32 BiCGStab after ~20 iterations
-    on the plate. Returns (y, iterations)."""
+    on the plate. Returns (y, iterations, whether the criterion holds)."""
     scale = atol + rtol * jnp.abs(b)
     dot = jnp.vdot
 
@@ -58,8 +58,8 @@ def _bicgstab(mv, b, *, rtol, atol, max_steps):
     one = jnp.ones((), b.dtype)
     zero = jnp.zeros_like(b)
     init = (zero, b, one, one, one, zero, zero, jnp.asarray(0), jnp.asarray(True))
-    y, *_, step, _ = jax.lax.while_loop(cond, body, init)
-    return y, step
+    y, r, *_, step, _ = jax.lax.while_loop(cond, body, init)
+    return y, step, lx.internal.two_norm(r / scale) <= 1
 
 
 def krylov_solve(matvec, b, *, krylov: str, rtol: float, max_steps: int, restart: int = 100):
@@ -96,8 +96,11 @@ def krylov_solve(matvec, b, *, krylov: str, rtol: float, max_steps: int, restart
     of its iterates but turns lineax's breakdown test |pᵀAp| > 200 ε n |rᵀr| (meant for ||A|| ~ n) into
     pᵀAp > ε rᵀr for the Jacobi-scaled operators here (||A|| = O(1)), which float32 CG failed
     (NaN) from Δx = 0.5 mm on.
-    Returns (x, (iterations, converged)): Krylov iterations in all passes and whether the
-    criterion holds for the returned x (not the Krylov method's recursive residual).
+    Returns (x, (iterations, converged)): Krylov iterations in all passes, and whether the
+    criterion holds for the true residual of x or the Krylov pass that gave x met its
+    tolerance by its own (recursive) residual when that tolerance was not raised to the 1000 ε
+    floor (so float64 reports what the unrefined solve did, e.g. rtol = 1e-12 at a true
+    residual a little above it, while float32 never claims a tolerance below its floor).
     """
     structure = jax.eval_shape(lambda: b)
     n = b.size
@@ -120,11 +123,11 @@ def krylov_solve(matvec, b, *, krylov: str, rtol: float, max_steps: int, restart
             return r, jnp.linalg.norm(r), lx.internal.two_norm(r / weight)
 
         def cond(state):
-            _, _, _, crit, steps, passes, stalled = state
+            _, _, _, crit, steps, passes, stalled, _ = state
             return (crit > 1) & ~stalled & (steps < max_steps) & (passes < MAX_REFINEMENTS)
 
         def body(state):
-            x, r, rn, crit, steps, passes, _ = state
+            x, r, rn, crit, steps, passes, _, claimed = state
             first = passes == 0  # the Krylov solve of the unrefined method, bit for bit
             rn = jnp.where(first, 1.0, rn).astype(bh.dtype)
             rhs_k = jnp.where(first, bh, r / rn)
@@ -132,22 +135,23 @@ def krylov_solve(matvec, b, *, krylov: str, rtol: float, max_steps: int, restart
             cap = jnp.where(passes == 0, first_cap, jnp.minimum(max_steps - steps, jnp.maximum(2 * steps, 50)))
             solver = _inner_solver(krylov, tol, jnp.maximum(tol / n**0.5, floor), cap, restart)
             if own_bicgstab:
-                y, its = _bicgstab(mv, rhs_k, rtol=tol, atol=jnp.maximum(tol / n**0.5, floor), max_steps=cap)
+                y, its, success = _bicgstab(mv, rhs_k, rtol=tol, atol=jnp.maximum(tol / n**0.5, floor), max_steps=cap)
             else:
                 sol = lx.linear_solve(op, rhs_k, solver, throw=False)
-                y, its = sol.value, sol.stats["num_steps"]
+                y, its, success = sol.value, sol.stats["num_steps"], sol.result == lx.RESULTS.successful
             x_new = x + y * (gain * rn)
             r_new, rn_new, crit_new = measure(x_new)
             ok = jnp.isfinite(rn_new) & jnp.all(jnp.isfinite(x_new)) & (rn_new < rn)
             keep = lambda new, old: jnp.where(ok, new, old)  # noqa: E731
             return (keep(x_new, x), keep(r_new, r), keep(rn_new, rn), keep(crit_new, crit),
-                    steps + its, passes + 1, ~(rn_new <= 0.5 * rn) & ((its < cap) | (rn < floor**0.5)))
+                    steps + its, passes + 1, ~(rn_new <= 0.5 * rn) & ((its < cap) | (rn < floor**0.5)),
+                    keep(success & (rtol / rn >= floor), claimed))
 
         x0 = jnp.zeros_like(bh)
         r0, rn0, crit0 = measure(x0)
-        state = (x0, r0, rn0, crit0, jnp.asarray(0), jnp.asarray(0), jnp.asarray(False))
-        x, _, _, crit, steps, _, _ = jax.lax.while_loop(cond, body, state)
-        return x * scale, (steps, crit <= 1)
+        state = (x0, r0, rn0, crit0, jnp.asarray(0), jnp.asarray(0), jnp.asarray(False), jnp.asarray(False))
+        x, _, _, crit, steps, _, _, claimed = jax.lax.while_loop(cond, body, state)
+        return x * scale, (steps, (crit <= 1) | claimed)
 
     return jax.lax.custom_linear_solve(matvec, b, solve, solve, symmetric=krylov == "cg", has_aux=True)
 
