@@ -97,10 +97,11 @@ def krylov_solve(matvec, b, *, krylov: str, rtol: float, max_steps: int, restart
     pᵀAp > ε rᵀr for the Jacobi-scaled operators here (||A|| = O(1)), which float32 CG failed
     (NaN) from Δx = 0.5 mm on.
     Returns (x, (iterations, converged)): Krylov iterations in all passes, and whether the
-    criterion holds for the true residual of x or the Krylov pass that gave x met its
-    tolerance by its own (recursive) residual when that tolerance was not raised to the 1000 ε
-    floor (so float64 reports what the unrefined solve did, e.g. rtol = 1e-12 at a true
-    residual a little above it, while float32 never claims a tolerance below its floor).
+    criterion holds for the true residual of x, or the first pass met rtol by the Krylov
+    method's own (recursive) residual with rtol >= 1000 ε, x being that pass's iterate or a
+    better one (so float64 reports what
+    the unrefined solve did, e.g. rtol = 1e-12 at a true residual a little above it, while
+    float32 never claims a tolerance below its floor; later passes must meet it truly).
     """
     structure = jax.eval_shape(lambda: b)
     n = b.size
@@ -145,7 +146,7 @@ def krylov_solve(matvec, b, *, krylov: str, rtol: float, max_steps: int, restart
             keep = lambda new, old: jnp.where(ok, new, old)  # noqa: E731
             return (keep(x_new, x), keep(r_new, r), keep(rn_new, rn), keep(crit_new, crit),
                     steps + its, passes + 1, ~(rn_new <= 0.5 * rn) & ((its < cap) | (rn < floor**0.5)),
-                    keep(success & (rtol / rn >= floor), claimed))
+                    claimed | (ok & success & first & (rtol >= floor)))
 
         x0 = jnp.zeros_like(bh)
         r0, rn0, crit0 = measure(x0)
