@@ -74,43 +74,48 @@ def krylov_solve(matvec, b, *, krylov: str, rtol: float, max_steps: int, restart
     parameters of any unit (E in Pa, δ in m) are as accurate as the solution.
 
     Iterative refinement (e.g. Higham, *Accuracy and Stability of Numerical Algorithms*, §12):
-    pass k recomputes the true residual r_k = b − A x_k, solves A d = r_k by the Krylov method
-    to the relative tolerance τ_k = max(rtol ||b|| / ||r_k||, 1000 ε) (guard max(τ_k/√n, 1000 ε);
-    ε the machine epsilon of the dtype) within the iterations left of ``max_steps`` (passes
-    after the first: at most max(2 × the iterations so far, 50); the first one in a precision
-    coarser than float64: at most max(4√n, 100), about twice what CG needs for a 1e-4 reduction
-    on the plate, whose √κ grows as 1/Δx ∝ √n), and accepts x_k + d only if it is finite
-    and lowers ||r||. It stops when the criterion holds, when a pass fails to halve ||r||
-    (stagnation at the precision's floor, or a Krylov breakdown) — unless it only ran out of
-    its cap while ||r|| / ||b|| >= (1000 ε)^½ (too early for the floor: the next pass, with a
-    larger cap, starts again from the best iterate), after ``max_steps`` Krylov
-    iterations in all or after :data:`MAX_REFINEMENTS` passes; the best finite iterate is
-    returned. In float64 the first pass is the unrefined Krylov solve, bit for bit, and meets
-    rtol = 1e-8 by itself (one extra matvec). In float32 a single Krylov run stagnates (its
-    recursive residual drifts from the true one, and lineax also asks the update to be small)
-    or breaks down; the passes reach the float32 floor of the true residual (~2e-5 relative on
-    the plate) in about as many iterations as float64 needs, with u within ~1e-6 of float64's,
-    and ``converged`` then says False (the caller warns).
+    pass k recomputes the true residual r_k = b − A x_k and solves A d = r_k by the Krylov
+    method to the relative tolerance τ_k = max(rtol ||b|| / ||r_k||, 1000 ε) (guard
+    max(τ_k/√n, 1000 ε); ε the machine epsilon; no 1000 ε floor in float64) within the
+    iterations left of ``max_steps``: passes after the first get at most max(2 × the iterations
+    so far, 50); the first gets all of them in float64 and max(4√n, 100) in float32 (about twice
+    what CG needs for a 1e-4 reduction on the plate, whose √κ grows as 1/Δx ∝ √n). x_k + d is
+    accepted only if it is finite and lowers ||r||. The loop stops when the criterion holds,
+    when a pass fails to halve ||r|| (stagnation at the precision's floor, or a breakdown) —
+    unless it only ran out of its cap while ||r|| / ||b|| >= (1000 ε)^½ (too early for the
+    floor; the next pass, with a larger cap, starts again from the best iterate) — after
+    ``max_steps`` Krylov iterations in all, or after :data:`MAX_REFINEMENTS` passes. The best
+    finite iterate is returned.
 
-    CG sees the operator multiplied by 200 n (n = b.size): in exact arithmetic this changes none
-    of its iterates but turns lineax's breakdown test |pᵀAp| > 200 ε n |rᵀr| (meant for ||A|| ~ n) into
-    pᵀAp > ε rᵀr for the Jacobi-scaled operators here (||A|| = O(1)), which float32 CG failed
-    (NaN) from Δx = 0.5 mm on.
+    In float64 the first pass is the unrefined Krylov solve, bit for bit (one extra matvec).
+    In float32 a single Krylov run stagnates (its recursive residual drifts from the true one,
+    and lineax also asks the update to be small) or breaks down; the passes reach the float32
+    floor of the true residual (2e-5 to 2e-4 relative on the plate, Δx = 1 to 0.125 mm) in 1 to
+    2.5 times float64's iterations, with u within ~4e-7 of float64's, and ``converged`` then
+    says False (the caller warns).
+
+    CG sees the operator multiplied by 200 n (n = b.size): in exact arithmetic this changes
+    none of its iterates, but it turns lineax's breakdown test |pᵀAp| > 200 ε n |rᵀr| (meant for
+    ||A|| ~ n) into pᵀAp > ε rᵀr for the Jacobi-scaled operators here (||A|| = O(1)), which
+    float32 CG failed (NaN) from Δx = 0.5 mm on.
+
     Returns (x, (iterations, converged)): Krylov iterations in all passes, and whether the
-    criterion holds for the true residual of x, or the first pass met rtol by the Krylov
-    method's own (recursive) residual with rtol >= 1000 ε, x being that pass's iterate or a
-    better one (so float64 reports what
-    the unrefined solve did, e.g. rtol = 1e-12 at a true residual a little above it, while
-    float32 never claims a tolerance below its floor; later passes must meet it truly).
+    criterion holds for the true residual of x, or the first pass met rtol (>= the floor) by the
+    Krylov method's own recursive residual and x is that pass's iterate or a better one. So
+    float64 reports what the unrefined solve did (e.g. rtol = 1e-12 met by the recursive
+    residual, the true one a hair above it), and float32 never claims a tolerance below its
+    floor.
     """
     structure = jax.eval_shape(lambda: b)
     n = b.size
     tags = (lx.symmetric_tag, lx.positive_semidefinite_tag) if krylov == "cg" else ()
     gain = 200.0 * n if krylov == "cg" else 1.0
-    floor = 1000.0 * float(jnp.finfo(b.dtype).eps)
+    eps = float(jnp.finfo(b.dtype).eps)
+    floor = 1000.0 * eps if eps > 1e-10 else 0.0  # float64: rtol as asked, the unrefined solve's
+    far = (1000.0 * eps) ** 0.5  # ||r|| / ||b|| above this is too early for the precision floor
     own_bicgstab = krylov == "bicgstab" and b.dtype == jnp.float32
     # a first pass that cannot reach its tolerance (float32 floor) must not spend all max_steps
-    first_cap = max_steps if floor < 1e-9 else min(max_steps, max(int(4 * n**0.5), 100))
+    first_cap = max_steps if floor == 0 else min(max_steps, max(int(4 * n**0.5), 100))
 
     def solve(mv, rhs):
         norm = jnp.linalg.norm(rhs)
@@ -145,7 +150,7 @@ def krylov_solve(matvec, b, *, krylov: str, rtol: float, max_steps: int, restart
             ok = jnp.isfinite(rn_new) & jnp.all(jnp.isfinite(x_new)) & (rn_new < rn)
             keep = lambda new, old: jnp.where(ok, new, old)  # noqa: E731
             return (keep(x_new, x), keep(r_new, r), keep(rn_new, rn), keep(crit_new, crit),
-                    steps + its, passes + 1, ~(rn_new <= 0.5 * rn) & ((its < cap) | (rn < floor**0.5)),
+                    steps + its, passes + 1, ~(rn_new <= 0.5 * rn) & ((its < cap) | (rn < far)),
                     claimed | (ok & success & first & (rtol >= floor)))
 
         x0 = jnp.zeros_like(bh)
