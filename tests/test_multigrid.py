@@ -50,7 +50,8 @@ def test_multigrid_static_solve_matches_jacobi_in_far_fewer_iterations(model):
     assert bool(mg.converged) and float(mg.residual) < 1e-9
     np.testing.assert_allclose(mg.u, jacobi.u, rtol=0, atol=1e-8 * float(jnp.abs(jacobi.u).max()))
     assert int(mg.iterations) < 0.4 * int(jacobi.iterations)
-    assert gpd.solvers.choose_preconditioner(scene, "auto") == "multigrid"  # "auto" takes it on a grid
+    # "auto" takes it on large grids only (it compiles longer)
+    assert gpd.solvers.choose_preconditioner(scene, "auto") == ("multigrid" if scene.particles.n >= 20_000 else "jacobi")
 
 
 def test_multigrid_gradients_and_batches_match_jacobi():

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import itertools
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -109,9 +110,11 @@ class GridVCycle:
     def _smooth(self, x, r, level, sweeps):
         occupied, free = self.levels[level]
         diag = self.diagonals[level].astype(r.dtype)
-        for _ in range(sweeps):
-            x = x + DAMPING * jnp.where(free, r - _apply(x, occupied, free), 0.0) / diag
-        return x
+
+        def sweep(_, x):  # damped Jacobi
+            return x + DAMPING * jnp.where(free, r - _apply(x, occupied, free), 0.0) / diag
+
+        return jax.lax.fori_loop(0, sweeps, sweep, x)
 
     def _cycle(self, r, level):
         occupied, free = self.levels[level]

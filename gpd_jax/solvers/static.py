@@ -183,12 +183,17 @@ def choose_krylov(scene: Scene, krylov: str) -> str:
 
 
 PRECONDITIONERS = ("auto", "jacobi", "multigrid")
+#: "auto" takes the multigrid from this many particles on: it compiles a few seconds longer than
+#: Jacobi and pays that back only where Jacobi needs hundreds of iterations
+MULTIGRID_MIN_PARTICLES = 20_000
 
 
 def choose_preconditioner(scene: Scene, preconditioner: str) -> str:
-    """"auto": the grid multigrid on the stencil bond path, Jacobi on any other cloud."""
+    """"auto": the grid multigrid on the stencil bond path for scenes of at least
+    :data:`MULTIGRID_MIN_PARTICLES` particles, Jacobi otherwise."""
     if preconditioner == "auto":
-        return "multigrid" if isinstance(scene.bonds, GridStencil) else "jacobi"
+        grid = isinstance(scene.bonds, GridStencil) and scene.particles.n >= MULTIGRID_MIN_PARTICLES
+        return "multigrid" if grid else "jacobi"
     if preconditioner == "multigrid" and not isinstance(scene.bonds, GridStencil):
         raise ValueError("preconditioner='multigrid' needs particles on a regular grid (the stencil bond path); "
                          f"this scene's bonds are {type(scene.bonds).__name__}: use 'jacobi' or 'auto'")
