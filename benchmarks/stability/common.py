@@ -30,9 +30,10 @@ def jittered_plate(dx: float, m: float, fraction: float, *, seed: int = 0, dtype
     """The reference plate (rigid clamp) with every particle moved by a uniform random offset of
     up to ``fraction`` × Δx in each coordinate, volumes kept (Δx² t). Plate particles stay in the
     square and outside the hole (an offset that would leave them is dropped), so that the FEM
-    reference is defined at every particle. ``fraction = 0`` is the regular plate; ``model`` is
+    reference is defined at every particle. ``fraction = 0`` is the regular plate (grid-stencil
+    bonds; a jittered cloud takes the padded gather); ``model`` is
     a name of :data:`gpd_jax.materials.MODELS` (ν = 1/3)."""
-    from gpd_jax import geometry, neighbours, scenes
+    from gpd_jax import geometry, scenes, stencil
     from gpd_jax.scene import Dirichlet, Scene, Traction
 
     base = scenes.plate_with_hole(dx, m, model, clamp="rigid")
@@ -50,7 +51,7 @@ def jittered_plate(dx: float, m: float, fraction: float, *, seed: int = 0, dtype
     particles = geometry.Particles(x.astype(dtype), np.asarray(base.particles.volume).astype(dtype), dx)
     sets = {k: np.asarray(v) for k, v in base.sets.items()}
     load = P["load"] / (P["side"] * P["thickness"])
-    return Scene(particles, neighbours.build(particles, m * dx), base.material, m * dx,
+    return Scene(particles, stencil.build_bonds(particles, m * dx), base.material, m * dx,
                  dirichlet=[Dirichlet(sets["clamp"])],
                  loads=[Traction(sets["top"], np.array([0.0, load]), P["side"] * P["thickness"])], sets=sets)
 

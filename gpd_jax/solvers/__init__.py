@@ -171,7 +171,7 @@ def solve(scene: Scene, method: str = "static", *, dt=None, steps: int | None = 
             rtol = options.get("rtol", 1e-8)
             eps = float(jnp.finfo(sol.u.dtype).eps)
             hint = (f"; {sol.u.dtype} (machine epsilon {eps:.2g}) cannot reach rtol = {rtol:.2g}: use float64 "
-                    "(jax_enable_x64) or a larger rtol") if rtol < 1e3 * eps else "; raise max_steps"
+                    "(jax_enable_x64) or a larger rtol") if rtol < 1e3 * eps or eps > 1e-10 else "; raise max_steps"
             warnings.warn(
                 f"the {method} solve stopped after {int(sol.iterations)} iterations at relative residual "
                 f"{float(sol.residual):.3g} without reaching rtol = {rtol:.2g}{hint}",
