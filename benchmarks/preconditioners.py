@@ -1,0 +1,59 @@
+"""Static solve of the plate with a hole: Jacobi against the grid multigrid preconditioner.
+
+    python benchmarks/preconditioners.py            # bond Δx ∈ {1, 0.5, 0.25, 0.125} mm, LPS {0.5, 0.25} mm
+    python benchmarks/preconditioners.py --quick    # bond and LPS at Δx ∈ {1, 0.5} mm
+
+Default plate (m = 3, mirrored clamp and BiCGStab for bond-based, rigid clamp and CG for LPS),
+float64, rtol 1e-8, stencil bond path. For each case: Krylov iterations, the compiled solve's
+time (median of ``--repeat`` calls after the first), compile time (first call minus that), and
+max |u_multigrid − u_jacobi| / max |u_jacobi|. Writes benchmarks/results/preconditioners.json.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import pathlib
+
+import jax
+from _timing import timed
+
+RESULTS = pathlib.Path(__file__).parent / "results"
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--quick", action="store_true")
+    ap.add_argument("--repeat", type=int, default=3)
+    args = ap.parse_args()
+    jax.config.update("jax_enable_x64", True)
+    import jax.numpy as jnp
+
+    import gpd_jax as gpd
+
+    cases = [("bond", dx) for dx in (1e-3, 5e-4) + (() if args.quick else (2.5e-4, 1.25e-4))]
+    cases += [("lps", dx) for dx in ((1e-3, 5e-4) if args.quick else (5e-4, 2.5e-4))]
+    rows = []
+    print(f"{'model':6}{'dx mm':>7}{'particles':>10} {'preconditioner':>15}{'its':>6}{'solve s':>9}{'compile s':>10}")
+    for model, dx in cases:
+        scene = gpd.scenes.plate_with_hole(dx, 3.0, model)
+        u = {}
+        for pc in ("jacobi", "multigrid"):
+            solve = lambda s, pc=pc: gpd.solve(s, "static", preconditioner=pc)  # noqa: E731
+            first, run = timed(solve, scene, repeat=args.repeat)
+            sol = solve(scene)
+            u[pc] = sol.u
+            rows.append(dict(model=model, dx=dx, particles=int(scene.particles.n), preconditioner=pc, iterations=int(sol.iterations),
+                             converged=bool(sol.converged), residual=float(sol.residual), time_solve_s=run, time_compile_s=first - run))
+            r = rows[-1]
+            print(f"{model:6}{dx * 1e3:7.3g}{r['particles']:10d} {pc:>15}{r['iterations']:6d}{run:9.3f}{first - run:10.2f}", flush=True)
+        rows[-1]["max_rel_diff_vs_jacobi"] = float(jnp.abs(u["multigrid"] - u["jacobi"]).max() / jnp.abs(u["jacobi"]).max())
+        print(f"{'':6}max |Δu| / max |u| = {rows[-1]['max_rel_diff_vs_jacobi']:.1e}")
+    RESULTS.mkdir(exist_ok=True)
+    path = RESULTS / "preconditioners.json"
+    path.write_text(json.dumps(dict(rows=rows, note="python benchmarks/preconditioners.py; 2-core CPU, float64"), indent=2))
+    print(f"wrote {path}")
+
+
+if __name__ == "__main__":
+    main()
