@@ -11,6 +11,18 @@ from gpd_jax import cli, fem, scenefile, study
 
 EXAMPLE = Path(__file__).resolve().parents[1] / "examples" / "plate_with_hole.toml"
 
+#: the 0.1 m × 0.02 m bar on a box that the scene-file tests start from
+BAR = """
+[geometry]
+shape = "box"
+lower = [0.0, 0.0]
+upper = [0.1, 0.02]
+spacing = 0.005
+thickness = 0.01
+[material]
+E = 1e9
+"""
+
 
 def test_example_is_the_printed_default(capsys):
     assert cli.main(["run", "--print-default"]) == 0
@@ -39,16 +51,7 @@ def test_example_equals_plate_hole(tmp_path, capsys):
 def test_box_scene_with_regions_and_force():
     """A bar on a box: clamp by a half-space, total force on a named box set; the body force
     integrates to the requested force and the clamped particles do not move."""
-    text = """
-[geometry]
-shape = "box"
-lower = [0.0, 0.0]
-upper = [0.1, 0.02]
-spacing = 0.005
-thickness = 0.01
-[material]
-E = 1e9
-[sets.end]
+    text = BAR + """[sets.end]
 box = { lower = [0.095, 0.0], upper = [0.1, 0.02] }
 [[dirichlet]]
 half_space = { point = [0.01, 0.0], normal = [-1.0, 0.0] }
@@ -109,16 +112,7 @@ def test_verlet_series_output(tmp_path):
     """[output] every: a Verlet run in segments writes series.xdmf whose last frame is the final state."""
     from gpd_jax import io
 
-    text = """
-[geometry]
-shape = "box"
-lower = [0.0, 0.0]
-upper = [0.1, 0.02]
-spacing = 0.005
-thickness = 0.01
-[material]
-E = 1e9
-density = 1000.0
+    text = BAR + """density = 1000.0
 [[dirichlet]]
 half_space = { point = [0.01, 0.0], normal = [-1.0, 0.0] }
 [[load]]
