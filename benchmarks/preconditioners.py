@@ -3,7 +3,7 @@
     python benchmarks/preconditioners.py            # bond Δx ∈ {1, 0.5, 0.25, 0.125} mm, LPS {0.5, 0.25} mm
     python benchmarks/preconditioners.py --quick    # bond and LPS at Δx ∈ {1, 0.5} mm
 
-Default plate (m = 3, mirrored clamp and BiCGStab for bond-based, rigid clamp and CG for LPS),
+Default plate (m = 3, mirrored clamp, BiCGStab),
 float64, rtol 1e-8, stencil bond path. For each case: Krylov iterations, the compiled solve's
 time (median of ``--repeat`` calls after the first), compile time (first call minus that), and
 max |u_multigrid − u_jacobi| / max |u_jacobi|. Writes benchmarks/results/preconditioners.json.

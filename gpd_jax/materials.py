@@ -25,6 +25,7 @@ if TYPE_CHECKING:
     from .scene import Scene
 
 PLANES = ("plane_stress", "plane_strain", "3d")
+CALIBRATIONS = ("auto", "continuum", "directional")
 
 
 def lame(E, nu, plane: str):
@@ -151,7 +152,10 @@ class BondBased(Material):
     with a, b chosen so that the full lattice stencil of the grid spacing reproduces the
     continuum strain energy of *every* homogeneous strain (both independent fourth moments of
     the square lattice); without it the square grid is anisotropic (about 5 % soft in shear at
-    m = 3, DESIGN.md §6). ``"continuum"`` keeps the continuum micromodulus alone.
+    m = 3, DESIGN.md §6). ``"continuum"`` keeps the continuum micromodulus alone. ``"auto"``
+    (default) is "directional" when the particles sit on a grid (:attr:`Scene.lattice`) and
+    "continuum" otherwise: off the lattice the factor is wrong (on the plate with particles
+    jittered by 25 % of Δx it raised the error against FEM from 1.1 % to 1.9 % at Δx = 0.5 mm).
 
     ``surface_correction="energy"`` applies the energy method (Madenci & Oterkus 2014, §4.2):
     per particle and direction a, g_i^a = W_a / W_i^a, the ratio of the continuum strain energy
@@ -164,7 +168,7 @@ class BondBased(Material):
     calibration: str = eqx.field(static=True)
 
     def __init__(self, E, nu=None, density=7850.0, thickness=1.0, plane="plane_stress", surface_correction="energy",
-                 calibration="directional"):
+                 calibration="auto"):
         fixed = 1 / 3 if plane == "plane_stress" else 0.25
         _init(self, E, fixed if nu is None else nu, density, thickness, plane)
         self.surface_correction = surface_correction
@@ -172,7 +176,7 @@ class BondBased(Material):
 
     def __check_init__(self):  # runs after Material.__check_init__ (equinox checks the whole MRO)
         choice("surface_correction", self.surface_correction, (None, "energy"))
-        choice("calibration", self.calibration, ("continuum", "directional"))
+        choice("calibration", self.calibration, CALIBRATIONS)
         fixed = 1 / 3 if self.plane == "plane_stress" else 0.25
         if abs(float(self.nu) - fixed) > max(1e-9, 4 * float(jnp.finfo(jnp.asarray(self.nu).dtype).eps)):  # float32 too
             raise ValueError(
@@ -184,7 +188,7 @@ class BondBased(Material):
         self.check_scene(scene)
         c = micromodulus(self.E, self.thickness, scene.horizon, self.plane, scene.kernel)
         k = c * scene.influence() / scene.bonds.length**3
-        if self.calibration == "directional" and self.dim == 2:
+        if _directional(self.calibration, scene):
             a, b = self._directional_factor(c, scene)
             k = k * (a + b * _cos4(scene.bonds))
         if self.surface_correction == "energy":
@@ -246,17 +250,32 @@ class StateBased(Material):
     ``calibration="directional"`` (2-D) sets f_ij = a + b cos 4θ_ij with a, b from the square
     lattice's moments S_k = Σ ω |ξ|² cos^k(4θ) V so that the deviatoric energy of every
     homogeneous strain is isotropic and exact (b = −a S1/S2, a = S0/(S0 − S1²/S2));
-    ``"continuum"`` uses f = 1.
+    ``"continuum"`` uses f = 1; ``"auto"`` (default) as for :class:`BondBased`.
+
+    ``dilatation="consistent"`` (default) replaces the weight d|ξ|/m_i of the dilatation by
+    ξ·B_i ξ/|ξ|, with the symmetric B_i solving Σ_j ω (ξ·B_i ξ) n⊗n V_j = I (n = ξ/|ξ|), so
+    that θ_i = tr ε for every homogeneous strain ε at every particle, near free surfaces
+    too, where the standard weight is not (a truncated family has an anisotropic second
+    moment; the plate with a hole then comes out 1.4 % too stiff at Δx = 0.5 mm, and 0.09 % with
+    the consistent weight, which lowers its L2 error against FEM from 1.6 % to 0.36 %, mirror
+    clamp). In a full family B_i =
+    (d/m_i) I and the two agree. A particle whose bond directions do not determine B_i
+    (collinear neighbours) is refused like an ill-conditioned shape tensor. ``"standard"`` is
+    the LPS dilatation of Silling et al.
     """
 
     calibration: str = eqx.field(static=True)
+    dilatation: str = eqx.field(static=True)
 
-    def __init__(self, E, nu, density=7850.0, thickness=1.0, plane="plane_stress", calibration="directional"):
+    def __init__(self, E, nu, density=7850.0, thickness=1.0, plane="plane_stress", calibration="auto",
+                 dilatation="consistent"):
         _init(self, E, nu, density, thickness, plane)
         self.calibration = calibration
+        self.dilatation = dilatation
 
     def __check_init__(self):
-        choice("calibration", self.calibration, ("continuum", "directional"))
+        choice("calibration", self.calibration, CALIBRATIONS)
+        choice("dilatation", self.dilatation, ("consistent", "standard"))
 
     def bond_data(self, scene: Scene):
         self.check_scene(scene)
@@ -266,13 +285,39 @@ class StateBased(Material):
         if scene.has_ghosts:  # a ghost's neighbourhood is its source's, mirrored
             m = m[scene.ghost_source]
         f = jnp.ones_like(w)
-        if self.calibration == "directional" and self.dim == 2:
+        if _directional(self.calibration, scene):
             off, r, wl = _lattice_stencil(scene)
             cos4 = 1.0 - 8.0 * (off[:, 0] * off[:, 1]) ** 2 / r**4
             s0, s1, s2 = (jnp.sum(wl * r**2 * cos4**k) for k in range(3))
             a = s0 / (s0 - s1**2 / s2)
             f = a * (1.0 - s1 / s2 * _cos4(bonds))
-        return w, m, f
+        if self.dilatation == "standard":
+            B = (self.dim / m)[:, None, None] * jnp.eye(self.dim)
+        else:
+            B = _from_mandel(_solve_mandel(self._dilatation_moment(w, bonds), self.dim), self.dim)
+            if scene.has_ghosts:  # as m: the source's (the reflection of B's off-diagonal is neglected)
+                B = B[scene.ghost_source]
+        return w, m, f, B
+
+    def _dilatation_moment(self, w, bonds):
+        """Σ_j ω V_j |ξ|² n⊗n⊗n⊗n as a symmetric (N, p, p) matrix in Mandel notation, p = d(d+1)/2."""
+        n = bonds.xi / bonds.length[..., None]
+        pairs = _pairs(self.dim)
+        scale = [1.0 if a == b else math.sqrt(2.0) for a, b in pairs]
+        rows = [[bonds.sum(w * bonds.length**2 * n[..., a] * n[..., b] * n[..., c] * n[..., e]) * (sp * sq)
+                 for sq, (c, e) in zip(scale, pairs)] for sp, (a, b) in zip(scale, pairs)]
+        return jnp.stack([jnp.stack(r, -1) for r in rows], -2)
+
+    def data_checks(self, scene: Scene, data):
+        """With the consistent dilatation, the fourth moment that determines B_i must be well
+        conditioned (condition number <= :data:`~gpd_jax.operators.MAX_CONDITION`)."""
+        if self.dilatation == "standard":
+            return []
+        moment = self._dilatation_moment(data[0], scene.bonds)
+        cond = operators.shape_tensor_condition(moment)
+        message = ("the fourth moment Σ ω |ξ|² n⊗n⊗n⊗n V of the consistent dilatation is singular or ill-conditioned "
+                   f"(condition number > max_condition = {operators.MAX_CONDITION:.3g}; collinear neighbours)")
+        return [(~(cond <= operators.MAX_CONDITION), message)]
 
     def _moduli(self):
         lam, mu = lame(self.E, self.nu, self.plane)
@@ -280,62 +325,100 @@ class StateBased(Material):
             return lam + 2 * mu / 3, 15 * mu
         return lam + mu, 8 * mu
 
+    def nonlocal_dilatation(self, u, scene: Scene, data=None):
+        """The nonlocal dilatation θ_i = Σ_j ω V_j (ξ·B_i ξ/|ξ|) e_ij [-] (N,)."""
+        w, _, _, B = self.bond_data(scene) if data is None else data
+
+        def bond(pi, pj, w, xi, r):
+            (ui, Bi), (uj, _) = pi, pj
+            return w * _quadratic(Bi, xi) / r * _extension(ui, uj, xi, r)
+
+        return scene.bonds.pair_sum(bond, (u, B), w)
+
     def force_density(self, u, scene: Scene, data=None):
-        w, m, f = self.bond_data(scene) if data is None else data
+        data = self.bond_data(scene) if data is None else data
+        w, m, f, B = data
         bonds, d = scene.bonds, self.dim
         kappa, alpha = self._moduli()
         omega = scene.influence()
         vol = scene.volume
-
-        def extension(pi, pj, b, xi, r):  # e_ij = ξ·η/|ξ| (the same for the reverse bond)
-            return _dot(xi, pj - pi) / r
-
-        def dilatation(pi, pj, w, xi, r):
-            return w * r * extension(pi, pj, w, xi, r)
-
-        theta = d / m * bonds.pair_sum(dilatation, u, w)
+        theta = self.nonlocal_dilatation(u, scene, data)
 
         def deviatoric(pi, pj, b, xi, r):
             (ui, th_i), (uj, _) = pi, pj
             w, f = b
-            return w * f * (extension(ui, uj, w, xi, r) - th_i * r / d) * r
+            return w * f * (_extension(ui, uj, xi, r) - th_i * r / d) * r
 
         q = bonds.pair_sum(deviatoric, (u, theta), (w, f))  # Σ ω f e^d |ξ| V (zero when f = 1)
-        a = d * kappa * theta / m - alpha * q / m**2
+        a = kappa * theta - alpha * q / (d * m)
         c = alpha / m
 
-        # t_ij + t_ji with t_ij = ω (a_i |ξ| + c_i f e^d_ij), e^d_ij = e_ij − θ_i |ξ|/d: the
-        # reverse bond's state from the far end's point values (ω, f and e are symmetric)
+        # t_ij + t_ji with t_ij = ∂W_i/∂e_ij / V_j = ω (a_i ξ·B_i ξ/|ξ| + c_i f e^d_ij),
+        # e^d_ij = e_ij − θ_i |ξ|/d: the reverse bond's state from the far end's point values
+        # (ω, f, e and ξ·Bξ are the same for the reverse bond)
         def force(pi, pj, b, xi, r):
-            (ui, th_i, a_i, c_i), (uj, th_j, a_j, c_j, vj) = pi, pj
+            (ui, th_i, a_i, c_i, B_i), (uj, th_j, a_j, c_j, B_j, vj) = pi, pj
             om, f = b
-            e = extension(ui, uj, om, xi, r)
-            t = om * ((a_i + a_j) * r + f * (c_i * (e - th_i * r / d) + c_j * (e - th_j * r / d)))
+            e = _extension(ui, uj, xi, r)
+            t = om * ((a_i * _quadratic(B_i, xi) + a_j * _quadratic(B_j, xi)) / r
+                      + f * (c_i * (e - th_i * r / d) + c_j * (e - th_j * r / d)))
             return (t * vj / r)[..., None] * xi
 
-        pts_i = (u, theta, a, c)
-        return bonds.pair_sum(lambda pi, pj, b, xi, r: force(pi[:4], pj, b, xi, r), pts_i + (vol,), (omega, f))
+        pts_i = (u, theta, a, c, B)
+        return bonds.pair_sum(lambda pi, pj, b, xi, r: force(pi[:5], pj, b, xi, r), pts_i + (vol,), (omega, f))
 
     def bond_stiffness(self, scene: Scene, data):
         # the direct (deviatoric) part of ∂f_i/∂u_j: α ω f (1/m_i + 1/m_j)
-        _, m, f = data
+        _, m, f, _ = data
         _, alpha = self._moduli()
         inv_m = 1.0 / m
         return alpha * f * scene.influence() * (scene.bonds.here(inv_m) + scene.bonds.neighbour(inv_m))
 
     def stiffness_bound(self, scene: Scene, data):
         # the deviatoric spring plus the Gershgorin row sum of the dilatation energy's Hessian,
-        # κ d² ω |ξ| (S_i/m_i² + S_j/m_j²) with S_i = Σ_k ω |ξ| V_k: without it the bound fails
-        # as ν → 1/2 (κ → ∞)
-        w, m, _ = data
+        # κ ω (|β_ij| S_i + |β_ji| S_j), β_ij = ξ·B_i ξ/|ξ| = ∂θ_i/∂e_ij / (ω V_j),
+        # S_i = Σ_k ω |β_ik| V_k: without it the bound fails as ν → 1/2 (κ → ∞)
+        w, _, _, B = data
         bonds = scene.bonds
         kappa, _ = self._moduli()
-        s = bonds.sum(w * bonds.length)
+        beta_i = jnp.abs(_quadratic(bonds.here(B), bonds.xi)) / bonds.length
+        beta_j = jnp.abs(_quadratic(bonds.neighbour(B), bonds.xi)) / bonds.length
+        s = bonds.sum(w * beta_i)
         if scene.has_ghosts:
             s = s[scene.ghost_source]
-        q = s / m**2
-        dil = kappa * self.dim**2 * scene.influence() * bonds.length * (bonds.here(q) + bonds.neighbour(q))
+        dil = kappa * scene.influence() * (beta_i * bonds.here(s) + beta_j * bonds.neighbour(s))
         return self.bond_stiffness(scene, data) + dil
+
+
+def _pairs(dim: int):
+    """The index pairs (a, b), a <= b, of a symmetric d × d tensor."""
+    return [(a, b) for a in range(dim) for b in range(a, dim)]
+
+
+def _solve_mandel(moment, dim: int):
+    """Mandel components of the symmetric B with moment : B = I."""
+    rhs = jnp.asarray([1.0 if a == b else 0.0 for a, b in _pairs(dim)], moment.dtype)
+    return jnp.linalg.solve(moment, jnp.broadcast_to(rhs, moment.shape[:-1])[..., None])[..., 0]
+
+
+def _from_mandel(v, dim: int):
+    """(N, d, d) symmetric tensors from Mandel components (N, p)."""
+    out = jnp.zeros(v.shape[:-1] + (dim, dim), v.dtype)
+    for k, (a, b) in enumerate(_pairs(dim)):
+        x = v[..., k] if a == b else v[..., k] / math.sqrt(2.0)
+        out = out.at[..., a, b].set(x).at[..., b, a].set(x)
+    return out
+
+
+def _quadratic(B, xi):
+    """ξ·B ξ for symmetric (..., d, d) B and bond vectors (..., d), written out like :func:`_dot`."""
+    d = xi.shape[-1]
+    return sum(B[..., a, b] * xi[..., a] * xi[..., b] for a in range(d) for b in range(d))
+
+
+def _extension(ui, uj, xi, r):
+    """The bond extension e_ij = ξ·η/|ξ| (linearised; the same for the reverse bond)."""
+    return _dot(xi, uj - ui) / r
 
 
 def _dot(a, b):
@@ -351,6 +434,11 @@ def _apply(a, xi):
 def _cos4(bonds):
     """cos 4θ of every bond (2-D)."""
     return 1.0 - 8.0 * (bonds.xi[..., 0] * bonds.xi[..., 1]) ** 2 / bonds.length**4
+
+
+def _directional(calibration: str, scene: Scene) -> bool:
+    """Whether the square-lattice directional factor applies (2-D; ``calibration`` of a model)."""
+    return scene.dim == 2 and (calibration == "directional" or (calibration == "auto" and scene.lattice))
 
 
 def _lattice_stencil(scene: Scene):

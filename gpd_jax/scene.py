@@ -7,7 +7,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Bool, Float, Int
 
-from . import kernels, operators
+from . import kernels, operators, stencil
 from ._checks import finite_array, is_concrete, positive
 from .bonds import Bonds
 from .geometry import Particles
@@ -98,6 +98,9 @@ class Scene(eqx.Module):
             otherwise): the particle volumes include it, :attr:`volume` rescales them.
         sets: named particle index sets.
         continuity: evolve the density with the nonlocal continuity equation (Eq. 78/85).
+        lattice: whether the particles sit on the nodes of a square (cubic) grid of their
+            spacing, which the materials' ``calibration="auto"`` needs for their directional
+            factors (static; from the positions, or from the bond system when they are traced).
     """
 
     particles: Particles
@@ -116,6 +119,7 @@ class Scene(eqx.Module):
     continuity: bool = eqx.field(static=True, default=False)
     has_ghosts: bool = eqx.field(static=True, default=False)
     reference_thickness: float | None = eqx.field(static=True, default=None)
+    lattice: bool = eqx.field(static=True, default=False)
 
     def __init__(
         self,
@@ -138,6 +142,8 @@ class Scene(eqx.Module):
         self.horizon = jnp.asarray(horizon, dtype)
         self.kernel, self.sph_kernel = kernels.get(kernel), kernels.get(sph_kernel)
         self.continuity = bool(continuity)
+        on_nodes = stencil.grid_indices(particles) is not None if is_concrete(particles.x) else None
+        self.lattice = isinstance(bonds, stencil.GridStencil) if on_nodes is None else on_nodes
         self.sets = {k: jnp.asarray(v) for k, v in (sets or {}).items()}
         fixed = np.zeros((n, d), bool)
         prescribed = np.zeros((n, d))

@@ -27,7 +27,7 @@ def plate_with_hole(
     load: float = PLATE["load"],
     horizon_max: float | None = None,
     kernel: str = "constant",
-    clamp: str | None = None,
+    clamp: str = "mirror",
     bonds: str = "auto",
     **material_options,
 ) -> Scene:
@@ -38,9 +38,9 @@ def plate_with_hole(
     the horizon below y = −side/2: ``clamp="mirror"`` (default) makes each ghost particle the
     negative of its mirror image in the plate (u = 0 on the edge itself; non-symmetric operator,
     BiCGStab), ``clamp="rigid"`` holds the whole layer at u = 0 (symmetric, CG; the plate then
-    slips by about 0.3δ at the clamp, DESIGN.md §6). The default is the more accurate of the two
-    for the model, as measured against FEM at Δx = 0.5 mm: "mirror" for "bond" (0.51 % against
-    1.1 %) and "correspondence" (0.61 % against 2.0 %), "rigid" for "lps" (1.0 % against 1.6 %). The top edge carries the total force
+    slips by about 0.3δ at the clamp, DESIGN.md §6). The default, "mirror", is the more accurate
+    of the two for every model, as measured against FEM at Δx = 0.5 mm: "bond" 0.51 % against
+    0.79 %, "lps" 0.36 % against 1.03 %, "correspondence" 0.61 % against 2.0 %. The top edge carries the total force
     ``load`` [N] in +y as a uniform body force density on its first row of particles
     (σ0 = load / (side · thickness)). ``nu`` defaults to 1/3 (bond-based PD's value in plane
     stress). Sets: "top", "bottom", "clamp", "hole", "left", "right", "free" (left ∪ right),
@@ -56,7 +56,6 @@ def plate_with_hole(
     sets["free"] = np.concatenate([sets["left"], sets["right"]])
     bond_system = stencil.build_bonds(particles, horizon_max, path=bonds)
     nu = 1.0 / 3.0 if nu is None else nu
-    clamp = ("rigid" if model == "lps" else "mirror") if clamp is None else clamp
     choice("clamp", clamp, ("mirror", "rigid"))
     x = np.asarray(particles.x)
     ghosts, dirichlet = [], [Dirichlet(sets["clamp"])]

@@ -204,11 +204,14 @@ def _expand(mask, ndim):
 
 def grid_indices(particles: Particles, *, tol: float = 1e-6) -> np.ndarray | None:
     """Integer grid coordinates (N, d) of the particles if they all sit on the nodes of a grid
-    of their spacing Δx (to ``tol`` Δx), counted from the lowest node; else None."""
+    of their spacing Δx, counted from the lowest node; else None. The tolerance is ``tol`` Δx,
+    widened to the rounding of the positions' dtype (a float32 grid is still a grid)."""
+    eps = float(np.finfo(np.asarray(particles.x).dtype).eps)
     x = np.asarray(particles.x, dtype=np.float64)
     h = particles.spacing
     q = (x - x.min(0)) / h
     idx = np.rint(q)
+    tol = max(tol, 16 * eps * (float(np.abs(x).max()) / h + float(q.max(initial=0.0))))
     if not np.all(np.abs(q - idx) <= tol):
         return None
     return idx.astype(np.int64)

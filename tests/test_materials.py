@@ -1,5 +1,6 @@
 """Constitutive models against the continuum they are calibrated to."""
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -183,3 +184,55 @@ def test_micromodulus_3d_reproduces_continuum_energy(kernel):
     r = (np.arange(20000) + 0.5) * delta / 20000
     energy = 0.25 * c * (4 * np.pi / 5) * np.sum(np.asarray(k(jnp.asarray(r), delta)) * r**3) * delta / 20000
     assert energy == pytest.approx(0.5 * float(M.elasticity_tensor(E, 0.25, "3d", 3)[0, 0, 0, 0]), rel=1e-6)
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+def test_consistent_dilatation_is_exact_for_homogeneous_strain_at_every_particle(dim):
+    # θ_i = tr ε at surfaces, edges and corners too; the standard LPS weight d|ξ|/m_i is exact
+    # only in a full family
+    eps = 1e-3 * jnp.asarray([[1.0, 0.4, -0.2], [0.4, -0.5, 0.3], [-0.2, 0.3, 0.7]])[:dim, :dim]
+    if dim == 2:
+        p = gpd.grid([-0.5, -0.5], [0.5, 0.5], 0.05, thickness=1e-3)
+        plane, h = "plane_stress", 0.15
+    else:
+        p = gpd.grid([-0.3] * 3, [0.3] * 3, 0.1)
+        plane, h = "3d", 0.3
+    nl = gpd.neighbours.build(p, h)
+    theta = {}
+    for kind in ("consistent", "standard"):
+        mat = M.StateBased(E=E, nu=0.3, thickness=1e-3, plane=plane, dilatation=kind)
+        scene = gpd.Scene(p, nl, mat, h)
+        theta[kind] = np.asarray(mat.nonlocal_dilatation(p.x @ eps.T, scene))
+    exact = float(jnp.trace(eps))
+    err = {k: np.abs(v - exact).max() / abs(exact) for k, v in theta.items()}
+    print(f"\n{dim}-D: max |θ − tr ε| / |tr ε|: consistent {err['consistent']:.2e}, standard {err['standard']:.3f}")
+    assert err["consistent"] < 1e-10 and err["standard"] > 0.05
+
+
+def test_collinear_family_is_refused_by_the_consistent_dilatation():
+    # a single row of particles: every bond is along x, so B_i is undetermined
+    p = gpd.Particles(jnp.stack([jnp.arange(8) * 0.1, jnp.zeros(8)], 1), jnp.full(8, 0.01), spacing=0.1)
+    scene = gpd.Scene(p, gpd.neighbours.build(p, 0.3), M.StateBased(E=E, nu=0.3), 0.3)
+    with pytest.raises(ValueError, match="fourth moment"):
+        gpd.solve(scene, "static")
+
+
+@pytest.mark.parametrize("model", ["bond", "lps"])
+def test_auto_calibration_is_directional_on_a_grid_only(model):
+    # the square-lattice factor a + b cos 4θ assumes the lattice: off it, "auto" takes the continuum
+    grid = gpd.grid([-0.5, -0.5], [0.5, 0.5], 0.05, thickness=1e-3)
+    rng = np.random.default_rng(0)
+    cloud = gpd.Particles(grid.x + rng.uniform(-0.0125, 0.0125, grid.x.shape), grid.volume, 0.05)
+    grid32 = gpd.Particles(np.asarray(grid.x, np.float32) + np.float32(0.1), np.asarray(grid.volume, np.float32), 0.05)
+    nu = 1 / 3 if model == "bond" else 0.3
+
+    def data(p, calibration):
+        mat = M.MODELS[model](E=E, nu=nu, thickness=1e-3, calibration=calibration)
+        scene = gpd.Scene(p, gpd.neighbours.build(p, 0.15), mat, 0.15)
+        return scene.lattice, jnp.ravel(jnp.asarray(jax.tree.leaves(mat.bond_data(scene))[-2 if model == "lps" else 0]))
+
+    lattice, auto = data(grid, "auto")
+    assert lattice and np.allclose(auto, data(grid, "directional")[1]) and not np.allclose(auto, data(grid, "continuum")[1])
+    lattice, auto = data(cloud, "auto")
+    assert not lattice and np.allclose(auto, data(cloud, "continuum")[1])
+    assert data(grid32, "auto")[0]  # a float32 grid is still a grid

@@ -37,12 +37,15 @@ def test_surface_correction_lowers_the_error(coarse, reference):
     assert coarse.quantities["error_l2"] < plain["error_l2"]
 
 
-@pytest.mark.parametrize(("model", "tol"), [("lps", 0.025), ("correspondence", 0.02)])
+@pytest.mark.parametrize(("model", "tol"), [("lps", 0.012), ("correspondence", 0.02)])
 def test_state_based_models_against_fem_at_nu_03(model, tol):
     ref = fem.plate_with_hole_fem(nu=0.3)
     q = study.run_plate(dx=1e-3, model=model, nu=0.3, fem_reference=ref).quantities
     print(f"\n{model}, ν = 0.3, Δx = 1 mm: error {100 * q['error_l2']:.2f} %, Kt {q['kt']:.3f} (FEM {q['fem_kt']:.3f})")
-    assert q["converged"] and q["error_l2"] < tol  # LPS 1.8 %, correspondence 1.3 % measured
+    assert q["converged"] and q["error_l2"] < tol  # LPS 0.77 %, correspondence 1.3 % measured
+    if model == "lps":  # the standard LPS dilatation is inexact at the free edges: 3.0 % measured
+        standard = study.run_plate(dx=1e-3, model=model, nu=0.3, fem_reference=ref, split_compile=False, dilatation="standard")
+        assert standard.quantities["error_l2"] > 2 * q["error_l2"]
 
 
 def test_cli_plate_hole_writes_outputs(tmp_path, capsys):

@@ -88,6 +88,7 @@ CASES = [
     ("unknown law", lambda: M.Correspondence(E=1e9, nu=0.3, law="neo"), ValueError, r"unknown law 'neo'"),
     ("stabilisation < 0", lambda: M.Correspondence(E=1e9, nu=0.3, stabilisation=-1.0), ValueError, r"stabilisation.*got -1"),
     ("unknown calibration", lambda: M.StateBased(E=1e9, nu=0.3, calibration="none"), ValueError, r"unknown calibration"),
+    ("unknown dilatation", lambda: M.StateBased(E=1e9, nu=0.3, dilatation="exact"), ValueError, r"unknown dilatation"),
     ("unknown model", lambda: gpd.scenes.plate_with_hole(1e-3, model="elastic"), ValueError, r"unknown model 'elastic'"),
     # particles and geometry
     ("spacing = 0 (grid)", lambda: gpd.grid([0, 0], [1, 1], 0.0), ValueError, r"spacing.*got 0"),
