@@ -14,8 +14,10 @@ from gpd_jax.cli import main
 
 @pytest.fixture(scope="module")
 def lps_scene():
-    # the gather path: this calibration is compile-bound and the stencil path compiles slower (speed-note.md)
-    return gpd.scenes.plate_with_hole(dx=1.25e-3, model="lps", nu=0.3, bonds="gather")
+    # the gather path: this calibration is compile-bound and the stencil path compiles slower
+    # (speed-note.md); the rigid clamp keeps the operator symmetric (CG), and the synthetic
+    # targets make the clamp irrelevant
+    return gpd.scenes.plate_with_hole(dx=1.25e-3, model="lps", nu=0.3, bonds="gather", clamp="rigid")
 
 
 def test_lbfgs_recovers_E_and_nu(lps_scene):
@@ -40,7 +42,7 @@ def test_horizon_fit_agrees_with_the_batched_misfit_curve(lps_scene):
     # from δ = 2Δx L-BFGS stops at one (zero gradient, below its grid neighbours); started at the
     # batched curve's minimum it recovers the true horizon
     dx = lps_scene.particles.spacing
-    scene = gpd.scenes.plate_with_hole(dx=dx, model="lps", nu=0.3, horizon_max=3.5 * dx)
+    scene = gpd.scenes.plate_with_hole(dx=dx, model="lps", nu=0.3, horizon_max=3.5 * dx, bonds="gather", clamp="rigid")
     truth = jnp.asarray(2.58 * dx)  # between grid points, where no bond enters
     target = gpd.solve(eqx.tree_at(lambda s: s.horizon, scene, truth), "static", rtol=1e-12).u
     horizons = jnp.linspace(1.5 * dx, 3.5 * dx, 21)
@@ -58,7 +60,7 @@ def test_horizon_fit_agrees_with_the_batched_misfit_curve(lps_scene):
 
 def test_cli_calibrates_lps_to_the_fem_field(tmp_path):
     # target: the converged FEM field (E = 200 GPa, ν = 0.3) at Δx = 1.25 mm, where the LPS
-    # displacement differs from FEM by about 2 %: E and ν come back within that error
+    # displacement differs from FEM by about 1 % (0.77 % at 1 mm): E and ν come back within that
     assert main(["calibrate", "--dx", "1.25e-3", "--steps", "40", "--out", str(tmp_path)]) == 0
     r = json.loads((tmp_path / "calibration.json").read_text())
     assert (tmp_path / "loss.png").stat().st_size > 0
