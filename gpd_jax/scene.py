@@ -142,7 +142,7 @@ class Scene(eqx.Module):
         self.horizon = jnp.asarray(horizon, dtype)
         self.kernel, self.sph_kernel = kernels.get(kernel), kernels.get(sph_kernel)
         self.continuity = bool(continuity)
-        on_nodes = stencil.grid_indices(particles) is not None if is_concrete(particles.x) else None
+        on_nodes = stencil.grid_indices(particles, rounding=True) is not None if is_concrete(particles.x) else None
         self.lattice = isinstance(bonds, stencil.GridStencil) if on_nodes is None else on_nodes
         self.sets = {k: jnp.asarray(v) for k, v in (sets or {}).items()}
         fixed = np.zeros((n, d), bool)

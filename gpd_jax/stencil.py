@@ -202,16 +202,18 @@ def _expand(mask, ndim):
     return jnp.reshape(mask, jnp.shape(mask) + (1,) * (ndim - jnp.ndim(mask)))
 
 
-def grid_indices(particles: Particles, *, tol: float = 1e-6) -> np.ndarray | None:
+def grid_indices(particles: Particles, *, tol: float = 1e-6, rounding: bool = False) -> np.ndarray | None:
     """Integer grid coordinates (N, d) of the particles if they all sit on the nodes of a grid
-    of their spacing Δx, counted from the lowest node; else None. The tolerance is ``tol`` Δx,
-    widened to the rounding of the positions' dtype (a float32 grid is still a grid)."""
+    of their spacing Δx (to ``tol`` Δx), counted from the lowest node; else None.
+    ``rounding=True`` widens the tolerance to the rounding of the positions' dtype, so that a
+    float32 grid is still a grid (:attr:`Scene.lattice`; the bond path keeps the strict test)."""
     eps = float(np.finfo(np.asarray(particles.x).dtype).eps)
     x = np.asarray(particles.x, dtype=np.float64)
     h = particles.spacing
     q = (x - x.min(0)) / h
     idx = np.rint(q)
-    tol = max(tol, 16 * eps * (float(np.abs(x).max()) / h + float(q.max(initial=0.0))))
+    if rounding:
+        tol = max(tol, 16 * eps * (float(np.abs(x).max()) / h + float(q.max(initial=0.0))))
     if not np.all(np.abs(q - idx) <= tol):
         return None
     return idx.astype(np.int64)
