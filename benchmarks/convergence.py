@@ -18,8 +18,8 @@ import pathlib
 import jax
 import numpy as np
 
-FIELDS = ["model", "study", "dx", "m", "horizon", "particles", "bonds", "error_l2", "error_l2_interior", "kt", "fem_kt", "fem_kt_nonlocal",
-          "fem_kt_at_probe", "mean_uy_top", "fem_mean_uy_top", "iterations", "residual", "converged", "time_setup_s", "time_solve_s"]
+FIELDS = ["model", "study", "dx", "m", "horizon", "particles", "bonds", "error_l2", "error_l2_interior", "kt", "fem_kt", "fem_kt_recovered",
+          "kt_probe", "fem_kt_at_probe", "fem_kt_nonlocal", "mean_uy_top", "fem_mean_uy_top", "iterations", "residual", "converged", "time_setup_s", "time_solve_s"]
 
 
 def main():
@@ -49,7 +49,7 @@ def main():
             rows.append(row)
             print(f"{model:5s} {kind:5s} dx={dx * 1e3:6.3f} mm m={m:3.1f} δ={dx * m * 1e3:6.3f} mm  N={q['particles']:7d}  "
                   f"error {100 * q['error_l2']:6.3f} % (interior {100 * q['error_l2_interior']:6.3f} %)  Kt {q['kt']:.3f} "
-                  f"(FEM {q['fem_kt']:.3f}; {q['fem_kt_at_probe']:.3f} at the particle)  {q['iterations']} its, {q['time_solve_s']:.1f} s", flush=True)
+                  f"(FEM {q['fem_kt']:.3f}; at the particle {q['kt_probe']:.3f}, FEM {q['fem_kt_at_probe']:.3f})  {q['iterations']} its, {q['time_solve_s']:.1f} s", flush=True)
         # the m = 3 point at Δx = 0.25 mm belongs to both studies
         base = next(r for r in rows if r["model"] == model and r["study"] == "delta" and r["dx"] == 2.5e-4)
         rows.append({**base, "study": "m"})

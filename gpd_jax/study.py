@@ -32,22 +32,26 @@ class PlateResult:
 
 
 def run_plate(dx=5e-4, m=3.0, model="bond", method="static", nu=None, *, side=0.05, radius=0.005, fem_reference=None,
-              solver_options=None, split_compile=True, **scene_options) -> PlateResult:
+              solver_options=None, split_compile=True, kt_annulus=1.0, **scene_options) -> PlateResult:
     """Build the reference plate, solve it, and compare with the converged FEM field.
 
     Reported: ux, uy at the particle nearest each probe point (GPD and FEM at that particle),
-    mean uy of the top row, σyy and
-    Kt = σyy/σ0 at the particle nearest (r, 0) (nonlocal strain, :func:`postprocess.stress`),
-    with FEM's Kt at the hole edge, FEM's σyy/σ0 at that particle ("fem_kt_at_probe") and the
-    nonlocal stress of the FEM displacement sampled at the particles ("fem_kt_nonlocal": the
-    same estimator applied to the local solution, which separates the solution's error from
-    the estimator's),
+    mean uy of the top row; σyy(r, 0) and Kt = σyy(r, 0)/σ0 at the edge, recovered by the
+    traction-free Airy series of :func:`postprocess.hole_edge_stress` fitted to the nonlocal
+    stress (:func:`postprocess.stress`) of the particles with r − R in [δ, δ + ``kt_annulus``·R],
+    outside the hole's surface layer, beside FEM's Kt and the same recovery of FEM's stress at
+    those particles ("fem_kt_recovered", the recovery's own error); the nonlocal stress itself at
+    the particle nearest (r, 0) ("kt_probe"), with FEM's σyy/σ0 there ("fem_kt_at_probe") and the
+    nonlocal stress of the FEM displacement there ("fem_kt_nonlocal": that estimator applied to
+    the local solution, which separates the solution's error from the estimator's);
     the relative L2 error of u against FEM at the plate's particles, overall and excluding a
     band δ wide along the free edges (left, right, hole), wall times (setup, compile, solve),
     the numbers of particles and bonds. ``split_compile`` solves twice so that the first
     call's extra time is reported as compile time; otherwise one solve is timed whole.
     """
     nu = 1 / 3 if nu is None else nu
+    if not kt_annulus > 0:
+        raise ValueError(f"kt_annulus must be > 0 (the sampled annulus' width over the hole radius), got {kt_annulus}")
     t0 = time.perf_counter()
     scene = scenes.plate_with_hole(dx, m, model, nu=nu, side=side, radius=radius, **scene_options)
     ref = fem_reference or fem.plate_with_hole_fem(side=side, radius=radius, thickness=float(scene.material.thickness),
@@ -83,11 +87,18 @@ def run_plate(dx=5e-4, m=3.0, model="bond", method="static", nu=None, *, side=0.
     top = np.asarray(scene.sets["top"])
     q["mean_uy_top"] = float(u[top, 1].mean())
     q["fem_mean_uy_top"] = float(u_fem[top, 1].mean())
-    i = int(postprocess.nearest(scene, [(radius, 0.0)], among=plate)[0])
-    q["stress_probe"] = x[i].tolist()
-    q["sigma_yy(r,0)"] = float(sigma[i, 1, 1])
+    # Kt at the edge: the traction-free Airy series fitted to the stress outside the hole's surface layer
+    r_p = np.hypot(xp[:, 0], xp[:, 1])
+    ring = plate[(r_p >= radius + delta) & (r_p <= radius + delta + kt_annulus * radius)]
+    edge = [(radius, 0.0)]
+    q["sigma_yy(r,0)"] = float(postprocess.hole_edge_stress(x[ring], sigma[ring], radius)(edge)[0, 1, 1])
     q["kt"] = q["sigma_yy(r,0)"] / sigma0
     q["fem_kt"] = fem_q["kt"]
+    q["fem_kt_recovered"] = float(postprocess.hole_edge_stress(x[ring], ref.stress_at(x[ring]), radius)(edge)[0, 1, 1]) / sigma0
+    # the nonlocal stress itself at the particle nearest (r, 0), Δx/2 from the edge
+    i = int(postprocess.nearest(scene, edge, among=plate)[0])
+    q["stress_probe"] = x[i].tolist()
+    q["kt_probe"] = float(sigma[i, 1, 1]) / sigma0
     q["fem_kt_at_probe"] = float(ref.stress_at(x[i : i + 1])[0, 1, 1]) / sigma0
     q["fem_kt_nonlocal"] = float(postprocess.stress(u_fem, scene)[i, 1, 1]) / sigma0
     q["error_l2"] = float(np.linalg.norm(diff) / np.linalg.norm(u_fem[plate]))
@@ -108,9 +119,10 @@ def table(q: dict) -> str:
         for c in ("ux", "uy"):
             rows.append(f"{c + name:<16}{q[c + name]:>14.5e}{q['fem_' + c + name]:>14.5e}")
     rows.append(f"{'mean uy top':<16}{q['mean_uy_top']:>14.5e}{q['fem_mean_uy_top']:>14.5e}")
-    rows.append(f"{'Kt':<16}{q['kt']:>14.4f}{q['fem_kt']:>14.4f}   (GPD at the particle nearest (r,0), "
-                f"{np.round(q['stress_probe'], 6).tolist()}; FEM there: {q['fem_kt_at_probe']:.4f}, "
-                f"nonlocal stress of the FEM field there: {q['fem_kt_nonlocal']:.4f})")
+    rows.append(f"{'Kt':<16}{q['kt']:>14.4f}{q['fem_kt']:>14.4f}   (at the edge, recovered from the stress outside the hole's "
+                f"surface layer; the same recovery of FEM's stress: {q['fem_kt_recovered']:.4f})")
+    rows.append(f"{'Kt at particle':<16}{q['kt_probe']:>14.4f}{q['fem_kt_at_probe']:>14.4f}   (nonlocal stress at the particle nearest "
+                f"(r,0), {np.round(q['stress_probe'], 6).tolist()}; the FEM field's nonlocal stress there: {q['fem_kt_nonlocal']:.4f})")
     rows.append(f"relative L2 error of u: {100 * q['error_l2']:.3f} % overall, {100 * q['error_l2_interior']:.3f} % away from free edges")
     rows.append(f"{q['particles']} particles, {q['bonds']} bonds; {q['method']}: {q['iterations']} iterations, "
                 f"residual {q['residual']:.2e}, converged {q['converged']}")

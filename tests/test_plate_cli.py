@@ -26,10 +26,14 @@ def test_plate_against_fem(coarse, reference):
     assert q["error_l2"] < 0.015  # 1.0 % measured at Δx = 1 mm (0.51 % at the default 0.5 mm)
     assert q["error_l2_interior"] <= q["error_l2"] * 1.05
     assert q["mean_uy_top"] == pytest.approx(q["fem_mean_uy_top"], rel=0.03)
-    assert 2.0 < q["kt"] < q["fem_kt"]  # the nonlocal field flattens the peak (DESIGN.md §6)
-    # Most of Kt's gap is the estimator (nonlocal strain over δ at Δx/2 from the edge), not the
+    # Kt at the edge, recovered from the stress outside the hole's surface layer: −2.3 % measured at
+    # Δx = 1 mm (−0.3 % at 0.25 mm); the recovery itself, applied to FEM's stress, is within 0.02 %
+    assert q["kt"] == pytest.approx(q["fem_kt"], rel=0.035)
+    assert q["fem_kt_recovered"] == pytest.approx(q["fem_kt"], rel=1e-3)
+    assert 2.0 < q["kt_probe"] < q["fem_kt_at_probe"]  # the nonlocal stress Δx/2 from the edge flattens the peak (DESIGN.md §6)
+    # Most of that gap is the estimator (nonlocal strain over δ at Δx/2 from the edge), not the
     # solution: the same estimator applied to the FEM displacement lands much closer to GPD.
-    assert abs(q["kt"] - q["fem_kt_nonlocal"]) < 0.5 * abs(q["kt"] - q["fem_kt_at_probe"])
+    assert abs(q["kt_probe"] - q["fem_kt_nonlocal"]) < 0.5 * abs(q["kt_probe"] - q["fem_kt_at_probe"])
 
 
 def test_surface_correction_lowers_the_error(coarse, reference):
