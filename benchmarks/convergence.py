@@ -1,7 +1,7 @@
 """Convergence of the plate with a hole to the local (FEM) solution as the horizon shrinks —
 the seed paper's Fig. 7, measured.
 
-    python benchmarks/convergence.py [--models bond lps] [--quick]
+    python benchmarks/convergence.py [--models bond lps correspondence] [--quick]
 
 δ-convergence: Δx ∈ {1, 0.5, 0.25, 0.125} mm at m = δ/Δx = 3; m-convergence: m ∈ {2, 3, 4, 5}
 at Δx = 0.25 mm. Writes benchmarks/results/convergence.csv, convergence.json and
@@ -24,7 +24,7 @@ FIELDS = ["model", "study", "dx", "m", "horizon", "particles", "bonds", "error_l
 
 def main():
     ap = argparse.ArgumentParser()
-    ap.add_argument("--models", nargs="+", default=["bond", "lps"])
+    ap.add_argument("--models", nargs="+", default=["bond", "lps", "correspondence"])
     ap.add_argument("--quick", action="store_true", help="skip Δx = 0.125 mm and m = 5")
     args = ap.parse_args()
     jax.config.update("jax_enable_x64", True)
