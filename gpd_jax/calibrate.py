@@ -26,12 +26,14 @@ PARAMETERS = {
 
 @dataclass
 class CalibrationResult:
-    """Fitted values (SI units), and the loss and gradient-norm history of each step."""
+    """Fitted values (SI units), the loss and gradient-norm history of each step, and why the fit
+    stopped: "gtol" (gradient norm below it), "ftol" (the loss stopped falling) or "steps"."""
 
     values: dict
     loss: list
     grad_norm: list
     steps: int
+    stopped: str = "steps"
 
 
 def _bounds(scene: Scene, name: str):
@@ -110,15 +112,17 @@ def batched_misfit(scene: Scene, target, values: dict, *, mask=None, rtol: float
 
 def calibrate(scene: Scene, target, params=("E", "nu"), *, start: dict | None = None, mask=None,
               optimiser: str = "lbfgs", steps: int = 100, learning_rate: float = 0.05, gtol: float = 1e-10,
-              rtol: float = 1e-10) -> CalibrationResult:
+              ftol: float = 1e-6, rtol: float = 1e-10) -> CalibrationResult:
     """Fit ``params`` (names of :data:`PARAMETERS`) so that the static solution matches
     ``target`` displacements (N, d) [m] on the particles ``mask`` (default: all free ones).
 
     Loss: :func:`misfit`. Parameters are optimised in unbounded
     coordinates (log for positive ones, a sigmoid for bounded ones, see ``_bounds``), with
     optax ``"lbfgs"`` (zoom line search) or ``"adam"``, from ``start`` (default: the scene's
-    values), for at most ``steps`` steps or until the gradient norm is below ``gtol``. Each
-    step costs a static solve and one adjoint solve (implicit function theorem).
+    values), for at most ``steps`` steps, until the gradient norm is below ``gtol``, or (L-BFGS,
+    whose line search makes the loss monotone) until a step lowers the loss by less than ``ftol``
+    times its value: the floor that the static solves' ``rtol`` sets, where the line searches
+    would otherwise fail step after step. Each step costs a static solve and one adjoint solve (implicit function theorem).
     """
     for name in params:
         choice("params", name, tuple(PARAMETERS))
@@ -146,13 +150,17 @@ def calibrate(scene: Scene, target, params=("E", "nu"), *, start: dict | None = 
         return optax.apply_updates(z, updates), state, value, optax.tree.norm(g)
 
     z, state = z0, opt.init(z0)
-    history, grads = [], []
+    history, grads, stopped = [], [], "steps"
     for _ in range(steps):
         z_new, state, value, gn = step(z, state, scene, target, weight)
         history.append(float(value))
         grads.append(float(gn))
         if grads[-1] < gtol:
+            stopped = "gtol"
+            break
+        if optimiser == "lbfgs" and len(history) > 1 and history[-2] - history[-1] <= ftol * history[-1]:
+            stopped = "ftol"
             break
         z = z_new
     values = {n: float(_to_bounded(z[n], *bounds[n])) for n in params}
-    return CalibrationResult(values=values, loss=history, grad_norm=grads, steps=len(history))
+    return CalibrationResult(values=values, loss=history, grad_norm=grads, steps=len(history), stopped=stopped)

@@ -166,7 +166,7 @@ def calibrate_plate(dx=5e-4, m=3.0, model="lps", nu=0.3, *, params=("E", "nu"), 
                   steps=steps, gtol=1e-9)
     out = {"model": model, "dx": dx, "m": m, "region": region, "particles_fitted": int(masks[region].size),
            "optimiser": optimiser, "params": list(params), "truth": {n: truth[n] for n in params},
-           "start": {n: start[n] for n in params}, "fitted": r.values, "steps": r.steps,
+           "start": {n: start[n] for n in params}, "fitted": r.values, "steps": r.steps, "stopped": r.stopped,
            "time_s": time.perf_counter() - t0, "loss": r.loss, "grad_norm": r.grad_norm}
     out["relative_error"] = {n: r.values[n] / truth[n] - 1 for n in params if n != "horizon"}
     if "horizon" in params:  # the misfit in δ at the fitted E, ν, batched over a grid of horizons
@@ -179,7 +179,7 @@ def calibrate_plate(dx=5e-4, m=3.0, model="lps", nu=0.3, *, params=("E", "nu"), 
         if curve[k] < r.loss[-1]:  # a local minimum (bonds entering the horizon): refine from the curve's best
             r2 = calibrate(scene, target, params, start={**r.values, "horizon": grid[k]}, mask=masks[region],
                            optimiser=optimiser, steps=steps, gtol=1e-9)
-            out.update(fitted=r2.values, refined_steps=r2.steps, loss_refined=r2.loss)
+            out.update(fitted=r2.values, refined_steps=r2.steps, refined_stopped=r2.stopped, loss_refined=r2.loss)
             out["relative_error"] = {n: r2.values[n] / truth[n] - 1 for n in params if n != "horizon"}
         study["fitted"], study["fitted_misfit"] = out["fitted"]["horizon"], (out.get("loss_refined") or r.loss)[-1]
         study["bracket"] = [float(grid[max(k - 1, 0)]), float(grid[min(k + 1, horizons - 1)])]

@@ -28,6 +28,18 @@ def test_lbfgs_recovers_E_and_nu(lps_scene):
     assert r.values["nu"] == pytest.approx(0.3, rel=1e-6)
     assert r.steps <= 40 and r.loss[-1] < 1e-10 * r.loss[0]
     assert len(r.grad_norm) == r.steps and np.all(np.isfinite(r.grad_norm))
+    assert r.stopped == "gtol" and r.grad_norm[-1] < 1e-8
+
+
+def test_lbfgs_stops_where_the_loss_stops_falling(lps_scene):
+    # a target no parameter can match (the GPD field plus a fixed perturbation): the misfit has a
+    # positive floor, the gradient never reaches gtol = 0, and the fit ends on the loss criterion
+    u = gpd.solve(lps_scene, "static", rtol=1e-12).u
+    target = u * (1 + 0.01 * jnp.sin(40.0 * lps_scene.particles.x[:, :1]))
+    r = calibrate(lps_scene, target, ("E", "nu"), start={"E": 120e9, "nu": 0.2}, steps=60, gtol=0.0, ftol=1e-9)
+    assert r.stopped == "ftol" and r.steps < 60
+    assert r.loss[-2] - r.loss[-1] <= 1e-9 * r.loss[-1] and r.loss[-1] > 0
+    assert r.values["E"] == pytest.approx(200e9, rel=1e-2)  # the perturbation averages out
 
 
 def test_adam_decreases_the_misfit(lps_scene):

@@ -11,7 +11,7 @@ from gpd_jax import operators, stencil
 from gpd_jax.solvers._common import stiffness_diagonal
 
 DX = 1e-3
-MODELS = {"bond": {}, "lps": {"nu": 0.3, "clamp": "rigid"}, "correspondence": {"nu": 0.3}}
+MODELS = {"bond": {}, "lps": {"nu": 0.3}, "correspondence": {"nu": 0.3}}
 
 
 @pytest.fixture(scope="module")
