@@ -122,7 +122,8 @@ def calibrate(scene: Scene, target, params=("E", "nu"), *, start: dict | None = 
     values), for at most ``steps`` steps, until the gradient norm is below ``gtol``, or (L-BFGS,
     whose line search makes the loss monotone) until a step lowers the loss by less than ``ftol``
     times its value: the floor that the static solves' ``rtol`` sets, where the line searches
-    would otherwise fail step after step. Each step costs a static solve and one adjoint solve (implicit function theorem).
+    would otherwise fail step after step. Each step costs a static solve and one adjoint solve
+    (implicit function theorem).
     """
     for name in params:
         choice("params", name, tuple(PARAMETERS))

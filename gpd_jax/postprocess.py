@@ -1,4 +1,4 @@
-"""Derived fields: nonlocal strain and stress at the particles."""
+"""Derived fields: nonlocal strain and stress at the particles, and the stress recovered at a hole's edge."""
 
 from __future__ import annotations
 
@@ -33,7 +33,6 @@ def nearest(scene: Scene, points, among=None) -> np.ndarray:
     candidates = np.arange(len(x)) if among is None else np.asarray(among)
     d = np.linalg.norm(x[candidates][None] - np.asarray(points, float)[:, None], axis=-1)
     return candidates[np.argmin(d, axis=1)]
-
 
 
 def _airy_basis(order: int) -> list[tuple[int, int, int]]:
