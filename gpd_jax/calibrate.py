@@ -131,6 +131,10 @@ def calibrate(scene: Scene, target, params=("E", "nu"), *, start: dict | None = 
     target, weight = _weight(scene, target, mask)
     bounds = {n: _bounds(scene, n) for n in params}
     start = {n: (start or {}).get(n, PARAMETERS[n](scene)) for n in params}
+    for n in params:
+        kind, low, high = bounds[n]
+        if not (low < float(start[n]) < high):
+            raise ValueError(f"start[{n!r}] must lie strictly inside ({low:g}, {high:g}) (its {kind} transform), got {float(start[n]):g}")
     z0 = {n: _to_unbounded(jnp.asarray(start[n], float), *bounds[n]) for n in params}
 
     opt = optax.lbfgs() if optimiser == "lbfgs" else optax.adam(learning_rate)
@@ -156,6 +160,10 @@ def calibrate(scene: Scene, target, params=("E", "nu"), *, start: dict | None = 
         z_new, state, value, gn = step(z, state, scene, target, weight)
         history.append(float(value))
         grads.append(float(gn))
+        if not all(np.isfinite([value, gn, *(float(v) for v in jax.tree.leaves(z_new))])):
+            raise FloatingPointError(f"calibrate: non-finite loss, gradient or parameters at step {len(history)} "
+                                     f"(loss {history[-1]:g}, gradient norm {grads[-1]:g}); last finite values "
+                                     f"{ {n: float(_to_bounded(z[n], *bounds[n])) for n in params} }")
         if grads[-1] < gtol:
             stopped = "gtol"
             break

@@ -151,7 +151,7 @@ def calibrate_plate(dx=5e-4, m=3.0, model="lps", nu=0.3, *, params=("E", "nu"), 
     parameters, the misfit is also evaluated on ``horizons`` horizons in [1.1Δx, horizon_max]
     in one batched (``jax.vmap``) solve at the fitted E and ν, so that the fitted optimum can be
     checked against the curve. Returns a JSON-ready dict (SI units)."""
-    from .calibrate import batched_misfit, calibrate
+    from .calibrate import _bounds, batched_misfit, calibrate
 
     choice("region", region, ("interior", "plate"))
     start = {"E": 120e9, "nu": 0.2, "horizon": 2 * dx, **(start or {})}
@@ -177,7 +177,9 @@ def calibrate_plate(dx=5e-4, m=3.0, model="lps", nu=0.3, *, params=("E", "nu"), 
         study = {"horizons": grid.tolist(), "misfit": curve.tolist(), "curve_argmin": float(grid[k]),
                  "curve_min": float(curve[k]), "fitted_from_start": r.values["horizon"], "misfit_from_start": r.loss[-1]}
         if curve[k] < r.loss[-1]:  # a local minimum (bonds entering the horizon): refine from the curve's best
-            r2 = calibrate(scene, target, params, start={**r.values, "horizon": grid[k]}, mask=masks[region],
+            _, low, high = _bounds(scene, "horizon")  # the curve's ends are the bounds: restart strictly inside them
+            restart = float(np.clip(grid[k], low + 1e-3 * (high - low), high - 1e-3 * (high - low)))
+            r2 = calibrate(scene, target, params, start={**r.values, "horizon": restart}, mask=masks[region],
                            optimiser=optimiser, steps=steps, gtol=1e-9)
             out.update(fitted=r2.values, refined_steps=r2.steps, refined_stopped=r2.stopped, loss_refined=r2.loss)
             out["relative_error"] = {n: r2.values[n] / truth[n] - 1 for n in params if n != "horizon"}

@@ -93,3 +93,11 @@ def test_calibrate_bad_input(lps_scene, kwargs, match):
     target = kwargs.pop("target", np.zeros(lps_scene.prescribed.shape))
     with pytest.raises(ValueError, match=match):
         calibrate(lps_scene, target, **kwargs)
+
+
+@pytest.mark.parametrize(("name", "value"), [("horizon", 3.5 * 1.25e-3 + 0.5 * 1.25e-3), ("nu", 0.5), ("E", -1.0)])
+def test_start_on_or_beyond_a_bound_is_refused(name, value):
+    # a start on a sigmoid's bound maps to an infinite unbounded coordinate (the optimiser would return NaN)
+    scene = gpd.scenes.plate_with_hole(dx=1.25e-3, model="lps", nu=0.3, horizon_max=3.5 * 1.25e-3, bonds="gather", clamp="rigid")
+    with pytest.raises(ValueError, match=rf"start\['{name}'\] must lie strictly inside"):
+        calibrate(scene, scene.particles.x * 0, (name,), start={name: value}, steps=1)
