@@ -3,24 +3,18 @@
 import numpy as np
 import pytest
 
-from gpd_jax import postprocess
+from gpd_jax import fem, postprocess
 
 RADIUS, S = 0.005, 1e8
 
 
 def kirsch(x, angle=np.pi / 2):
     """Kirsch's stress [Pa] around a hole of radius RADIUS in an infinite plate under a uniaxial
-    stress S at infinity along the direction ``angle`` from the x axis."""
-    r, th = np.hypot(x[:, 0], x[:, 1]), np.arctan2(x[:, 1], x[:, 0])
-    q, c2, s2 = (RADIUS / r) ** 2, np.cos(2 * (th - angle)), np.sin(2 * (th - angle))
-    srr = S / 2 * (1 - q) + S / 2 * (1 - 4 * q + 3 * q * q) * c2
-    stt = S / 2 * (1 + q) - S / 2 * (1 + 3 * q * q) * c2
-    srt = -S / 2 * (1 + 2 * q - 3 * q * q) * s2
-    c, s = np.cos(th), np.sin(th)
-    sxx = srr * c * c + stt * s * s - 2 * srt * s * c
-    syy = srr * s * s + stt * c * c + 2 * srt * s * c
-    sxy = (srr - stt) * s * c + srt * (c * c - s * s)
-    return np.stack([np.stack([sxx, sxy], -1), np.stack([sxy, syy], -1)], -2)
+    stress S at infinity along the direction ``angle`` from the x axis: fem.kirsch_stress (load
+    along y) turned by angle − π/2."""
+    a = angle - np.pi / 2
+    R = np.array([[np.cos(a), -np.sin(a)], [np.sin(a), np.cos(a)]])
+    return R @ fem.kirsch_stress(x @ R, RADIUS, S) @ R.T
 
 
 def annulus(n, inner, outer, seed=0):
