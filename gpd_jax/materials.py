@@ -25,7 +25,7 @@ if TYPE_CHECKING:
     from .scene import Scene
 
 PLANES = ("plane_stress", "plane_strain", "3d")
-CALIBRATIONS = ("auto", "continuum", "directional")
+CALIBRATIONS = ("auto", "continuum", "directional", "cloud")
 
 
 def lame(E, nu, plane: str):
@@ -152,10 +152,11 @@ class BondBased(Material):
     with a, b chosen so that the full lattice stencil of the grid spacing reproduces the
     continuum strain energy of *every* homogeneous strain (both independent fourth moments of
     the square lattice); without it the square grid is anisotropic (about 5 % soft in shear at
-    m = 3, DESIGN.md §6). ``"continuum"`` keeps the continuum micromodulus alone. ``"auto"``
-    (default) is "directional" when the particles sit on a grid (:attr:`Scene.lattice`) and
-    "continuum" otherwise: off the lattice the factor is wrong (on the plate with particles
-    jittered by 25 % of Δx it raised the error against FEM from 1.1 % to 1.9 % at Δx = 0.5 mm).
+    m = 3, DESIGN.md §6). ``"cloud"`` takes a + b cos 4θ + c sin 4θ from the bond moments of the
+    cloud itself (:func:`_cloud_factor`): exact in the bulk of a lattice of any orientation, and
+    it removes the anisotropy a slightly perturbed grid keeps. ``"continuum"`` keeps the
+    continuum micromodulus alone. ``"auto"`` (default) is "directional" when the particles sit
+    on a grid (:attr:`Scene.lattice`) and "cloud" otherwise.
 
     ``surface_correction="energy"`` applies the energy method (Madenci & Oterkus 2014, §4.2):
     per particle and direction a, g_i^a = W_a / W_i^a, the ratio of the continuum strain energy
@@ -191,6 +192,8 @@ class BondBased(Material):
         if _directional(self.calibration, scene):
             a, b = self._directional_factor(c, scene)
             k = k * (a + b * _cos4(scene.bonds))
+        elif _cloud(self.calibration, scene):
+            k = k * _cloud_factor(k * scene.bonds.neighbour(scene.volume) * scene.bonds.length**4, scene.bonds)
         if self.surface_correction == "energy":
             k = k * self._energy_factor(k, scene)
         return k
@@ -250,7 +253,9 @@ class StateBased(Material):
     ``calibration="directional"`` (2-D) sets f_ij = a + b cos 4θ_ij with a, b from the square
     lattice's moments S_k = Σ ω |ξ|² cos^k(4θ) V so that the deviatoric energy of every
     homogeneous strain is isotropic and exact (b = −a S1/S2, a = S0/(S0 − S1²/S2));
-    ``"continuum"`` uses f = 1; ``"auto"`` (default) as for :class:`BondBased`.
+    ``"cloud"`` takes f = a + b cos 4θ + c sin 4θ from the cloud's own moments
+    (:func:`_cloud_factor`); ``"continuum"`` uses f = 1; ``"auto"`` (default) as for
+    :class:`BondBased`.
 
     ``dilatation="consistent"`` (default) replaces the weight d|ξ|/m_i of the dilatation by
     ξ·B_i ξ/|ξ|, with the symmetric B_i solving Σ_j ω (ξ·B_i ξ) n⊗n V_j = I (n = ξ/|ξ|), so
@@ -291,6 +296,8 @@ class StateBased(Material):
             s0, s1, s2 = (jnp.sum(wl * r**2 * cos4**k) for k in range(3))
             a = s0 / (s0 - s1**2 / s2)
             f = a * (1.0 - s1 / s2 * _cos4(bonds))
+        elif _cloud(self.calibration, scene):
+            f = _cloud_factor(w * bonds.length**2, bonds)
         if self.dilatation == "standard":
             B = (self.dim / m)[:, None, None] * jnp.eye(self.dim)
         else:
@@ -434,6 +441,27 @@ def _apply(a, xi):
 def _cos4(bonds):
     """cos 4θ of every bond (2-D)."""
     return 1.0 - 8.0 * (bonds.xi[..., 0] * bonds.xi[..., 1]) ** 2 / bonds.length**4
+
+
+def _cloud_factor(weight, bonds):
+    """The bond factor a + b cos 4θ + c sin 4θ (2-D, θ the bond's angle) that removes the 4θ
+    harmonic of the bond moment Σ_i Σ_j weight_ij h(θ_ij), h = (1, cos 4θ, sin 4θ), and keeps
+    its mean, summed over the particles with a full family (Σ_j weight_ij >= 0.99 of the median;
+    a truncated family's moments are those of the surface, not of the cloud). The deviatoric
+    energy (LPS, weight ω |ξ|² V) or the stiffness tensor (bond-based, weight k |ξ|⁴ V) of every
+    homogeneous strain is then isotropic in the bulk, for a lattice of any orientation too."""
+    c, s = bonds.xi[..., 0] / bonds.length, bonds.xi[..., 1] / bonds.length
+    h = (jnp.ones_like(c), 1.0 - 8.0 * (c * s) ** 2, 4.0 * c * s * (c * c - s * s))
+    total = bonds.sum(weight)
+    full = total >= 0.99 * jnp.median(total)
+    gram = jnp.stack([jnp.stack([jnp.sum(jnp.where(full, bonds.sum(weight * hk * hl), 0.0)) for hl in h]) for hk in h])
+    coef = jnp.linalg.solve(gram, gram[0, 0] * jnp.eye(3, dtype=gram.dtype)[0])
+    return sum(coef[k] * h[k] for k in range(3))
+
+
+def _cloud(calibration: str, scene: Scene) -> bool:
+    """Whether the cloud-averaged angular factor applies (2-D; ``calibration`` of a model)."""
+    return scene.dim == 2 and (calibration == "cloud" or (calibration == "auto" and not scene.lattice))
 
 
 def _directional(calibration: str, scene: Scene) -> bool:

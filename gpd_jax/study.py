@@ -167,7 +167,7 @@ def calibrate_plate(dx=5e-4, m=3.0, model="lps", nu=0.3, *, params=("E", "nu"), 
     out = {"model": model, "dx": dx, "m": m, "region": region, "particles_fitted": int(masks[region].size),
            "optimiser": optimiser, "params": list(params), "truth": {n: truth[n] for n in params},
            "start": {n: start[n] for n in params}, "fitted": r.values, "steps": r.steps, "stopped": r.stopped,
-           "time_s": time.perf_counter() - t0, "loss": r.loss, "grad_norm": r.grad_norm}
+           "time_s": time.perf_counter() - t0, "loss": r.loss, "grad_norm": r.grad_norm, "first_fit": r.values}
     out["relative_error"] = {n: r.values[n] / truth[n] - 1 for n in params if n != "horizon"}
     if "horizon" in params:  # the misfit in δ at the fitted E, ν, batched over a grid of horizons
         at = {n: r.values[n] for n in params if n != "horizon"}

@@ -218,8 +218,7 @@ def test_collinear_family_is_refused_by_the_consistent_dilatation():
 
 
 @pytest.mark.parametrize("model", ["bond", "lps"])
-def test_auto_calibration_is_directional_on_a_grid_only(model):
-    # the square-lattice factor a + b cos 4θ assumes the lattice: off it, "auto" takes the continuum
+def test_auto_calibration_is_the_lattice_factor_on_a_grid_and_the_cloud_factor_off_it(model):
     grid = gpd.grid([-0.5, -0.5], [0.5, 0.5], 0.05, thickness=1e-3)
     rng = np.random.default_rng(0)
     cloud = gpd.Particles(grid.x + rng.uniform(-0.0125, 0.0125, grid.x.shape), grid.volume, 0.05)
@@ -234,5 +233,40 @@ def test_auto_calibration_is_directional_on_a_grid_only(model):
     lattice, auto = data(grid, "auto")
     assert lattice and np.allclose(auto, data(grid, "directional")[1]) and not np.allclose(auto, data(grid, "continuum")[1])
     lattice, auto = data(cloud, "auto")
-    assert not lattice and np.allclose(auto, data(cloud, "continuum")[1])
+    assert not lattice and np.allclose(auto, data(cloud, "cloud")[1]) and not np.allclose(auto, data(cloud, "continuum")[1])
     assert data(grid32, "auto")[0]  # a float32 grid is still a grid
+
+
+def _lps_energy_density(scene, u):
+    """W_i = (κ/2) θ_i² + (α/(2 m_i)) Σ_j ω f_ij (e^d_ij)² V_j of the LPS model."""
+    mat, b = scene.material, scene.bonds
+    data = mat.bond_data(scene)
+    w, m, f, _ = data
+    kappa, alpha = mat._moduli()
+    theta = mat.nonlocal_dilatation(u, scene, data)
+    ed = jnp.sum(b.xi * b.difference(u), -1) / b.length - b.here(theta) * b.length / 2
+    return np.asarray(0.5 * kappa * theta**2 + alpha / (2 * m) * b.sum(w * f * ed**2))
+
+
+@pytest.mark.parametrize(("model", "nu"), [("bond", 1 / 3), ("lps", 0.3)])
+def test_cloud_factor_makes_a_rotated_lattice_exact_for_every_homogeneous_strain(model, nu):
+    # a square lattice turned by 30°: off the axes, so the lattice factor cannot apply ("auto" takes
+    # the cloud's); the bulk energy must be the continuum's, which the plain bonds miss by ~2 %
+    p = gpd.grid([-0.5, -0.5], [0.5, 0.5], 0.02, thickness=1e-3)
+    c, s = np.cos(np.pi / 6), np.sin(np.pi / 6)
+    p = gpd.Particles(np.asarray(p.x) @ np.array([[c, s], [-s, c]]), p.volume, 0.02)
+    energy = _bond_energy_density if model == "bond" else _lps_energy_density
+    C = M.elasticity_tensor(E, nu, "plane_stress", 2)
+    inner = np.hypot(*np.asarray(p.x).T) < 0.3
+    err = {}
+    for calibration in ("auto", "continuum"):
+        mat = M.MODELS[model](E=E, nu=nu, thickness=1e-3, calibration=calibration)
+        scene = gpd.Scene(p, gpd.neighbours.build(p, 0.06), mat, 0.06)
+        assert not scene.lattice
+        err[calibration] = 0.0
+        for strain in ([[1, 0], [0, 0]], [[0, 1], [1, 0]], [[0.3, -0.8], [-0.8, 1.1]]):
+            eps = 1e-3 * jnp.asarray(strain, float)
+            W = 0.5 * float(jnp.einsum("ab,abcd,cd->", eps, C, eps))
+            err[calibration] = max(err[calibration], np.abs(energy(scene, scene.particles.x @ eps.T)[inner] / W - 1).max())
+    print(f"\nrotated lattice, {model}: bulk energy error, cloud factor {err['auto']:.2e}, none {err['continuum']:.2e}")
+    assert err["auto"] < 1e-12 and err["continuum"] > 0.01

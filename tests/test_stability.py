@@ -222,7 +222,7 @@ def test_jittered_cloud_error_within_1p5_of_the_regular_grid_at_10_percent():
     regular = _jittered_plate_error(1e-3, 0.0, ref)
     jittered = _jittered_plate_error(1e-3, 0.1, ref)
     print(f"\nplate Δx = 1 mm, rigid clamp: L2 error regular {regular:.4f}, jittered 10 % {jittered:.4f}")
-    # at 10 % jitter; at 25 % the ratio is about 1.5 (1.53 for this seed), see benchmarks/stability/jitter.py
+    # at 10 % jitter (1.03 for this seed, with the cloud's bond factor); 25 % and finer Δx: benchmarks/stability/jitter.py
     assert jittered <= 1.5 * regular
 
 

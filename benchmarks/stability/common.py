@@ -26,17 +26,20 @@ def stiffness_and_mass(scene):
     return K, float(scene.material.density) * vol[free], free
 
 
-def jittered_plate(dx: float, m: float, fraction: float, *, seed: int = 0, dtype=None, model: str = "bond"):
+def jittered_plate(dx: float, m: float, fraction: float, *, seed: int = 0, dtype=None, model: str = "bond",
+                   calibration: str = "auto"):
     """The reference plate (rigid clamp) with every particle moved by a uniform random offset of
     up to ``fraction`` × Δx in each coordinate, volumes kept (Δx² t). Plate particles stay in the
     square and outside the hole (an offset that would leave them is dropped), so that the FEM
     reference is defined at every particle. ``fraction = 0`` is the regular plate (grid-stencil
     bonds; a jittered cloud takes the padded gather); ``model`` is
-    a name of :data:`gpd_jax.materials.MODELS` (ν = 1/3)."""
+    a name of :data:`gpd_jax.materials.MODELS` (ν = 1/3), ``calibration`` its angular bond factor
+    ("auto": the lattice's on the grid, the cloud's once jittered)."""
     from gpd_jax import geometry, scenes, stencil
     from gpd_jax.scene import Dirichlet, Scene, Traction
 
-    base = scenes.plate_with_hole(dx, m, model, clamp="rigid")
+    options = {} if model == "correspondence" else {"calibration": calibration}
+    base = scenes.plate_with_hole(dx, m, model, clamp="rigid", **options)
     P = scenes.PLATE
     x = np.asarray(base.particles.x, dtype=np.float64).copy()
     rng = np.random.default_rng(seed)
