@@ -116,8 +116,8 @@ def test_mesh_cloud_matches_grid_cloud_and_fem():
     inside = np.all(np.isfinite(u_grid), axis=1)
     diff = np.linalg.norm(u[inside] - u_grid[inside]) / np.linalg.norm(u_grid[inside])
     print(f"\nmesh cloud {100 * err_mesh:.2f} %, grid cloud {100 * err_grid:.2f} % against FEM; mesh vs grid {100 * diff:.2f} %")
-    assert err_mesh < 0.025 and err_grid < 0.025  # 1.84 % and 1.65 % measured
-    assert diff < 0.015  # 0.59 % measured (2.2 % with the square-lattice factor on the mesh cloud)
+    assert err_mesh < 0.025 and err_grid < 0.025  # 2.07 % and 1.65 % measured
+    assert diff < 0.015  # 0.49 % measured (2.2 % with the square-lattice factor on the mesh cloud)
     top = np.asarray(scene.sets["top"])
     assert np.asarray(sol.u)[top, 1].mean() == pytest.approx(np.asarray(grid.solution.u)[grid.scene.sets["top"], 1].mean(), rel=0.02)
 
