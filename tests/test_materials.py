@@ -268,5 +268,8 @@ def test_cloud_factor_makes_a_rotated_lattice_exact_for_every_homogeneous_strain
             eps = 1e-3 * jnp.asarray(strain, float)
             W = 0.5 * float(jnp.einsum("ab,abcd,cd->", eps, C, eps))
             err[calibration] = max(err[calibration], np.abs(energy(scene, scene.particles.x @ eps.T)[inner] / W - 1).max())
+        # and the homogeneous strain is an equilibrium of the bulk (the factor is the same at both ends)
+        force = gpd.internal_force(scene.particles.x @ eps.T, scene)[inner]
+        assert float(jnp.max(jnp.abs(force))) < 1e-12 * E * 1e-3 / 0.02
     print(f"\nrotated lattice, {model}: bulk energy error, cloud factor {err['auto']:.2e}, none {err['continuum']:.2e}")
     assert err["auto"] < 1e-12 and err["continuum"] > 0.01
