@@ -152,9 +152,9 @@ class BondBased(Material):
     with a, b chosen so that the full lattice stencil of the grid spacing reproduces the
     continuum strain energy of *every* homogeneous strain (both independent fourth moments of
     the square lattice); without it the square grid is anisotropic (about 5 % soft in shear at
-    m = 3, DESIGN.md §6). ``"cloud"`` takes a + b cos 4θ + c sin 4θ from the bond moments of the
-    cloud itself (:func:`_cloud_factor`): exact in the bulk of a lattice of any orientation, and
-    it removes the anisotropy a slightly perturbed grid keeps. ``"continuum"`` keeps the
+    m = 3, DESIGN.md §6). ``"cloud"`` (2-D) takes a + b cos 4θ + c sin 4θ from the bond moments of
+    the cloud itself (:func:`_cloud_factor`): exact in the bulk of a lattice of any orientation,
+    and it removes the anisotropy a slightly perturbed grid keeps (3-D clouds keep plain bonds). ``"continuum"`` keeps the
     continuum micromodulus alone. ``"auto"`` (default) is "directional" when the particles sit
     on a grid (:attr:`Scene.lattice`) and "cloud" otherwise.
 
@@ -253,7 +253,7 @@ class StateBased(Material):
     ``calibration="directional"`` (2-D) sets f_ij = a + b cos 4θ_ij with a, b from the square
     lattice's moments S_k = Σ ω |ξ|² cos^k(4θ) V so that the deviatoric energy of every
     homogeneous strain is isotropic and exact (b = −a S1/S2, a = S0/(S0 − S1²/S2));
-    ``"cloud"`` takes f = a + b cos 4θ + c sin 4θ from the cloud's own moments
+    ``"cloud"`` (2-D) takes f = a + b cos 4θ + c sin 4θ from the cloud's own moments
     (:func:`_cloud_factor`); ``"continuum"`` uses f = 1; ``"auto"`` (default) as for
     :class:`BondBased`.
 
