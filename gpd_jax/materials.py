@@ -189,10 +189,11 @@ class BondBased(Material):
         self.check_scene(scene)
         c = micromodulus(self.E, self.thickness, scene.horizon, self.plane, scene.kernel)
         k = c * scene.influence() / scene.bonds.length**3
-        if _directional(self.calibration, scene):
+        factor = _angular_factor(self.calibration, scene)
+        if factor == "directional":
             a, b = self._directional_factor(c, scene)
             k = k * (a + b * _cos4(scene.bonds))
-        elif _cloud(self.calibration, scene):
+        elif factor == "cloud":
             k = k * _cloud_factor(k * scene.bonds.neighbour(scene.volume) * scene.bonds.length**4, scene.bonds)
         if self.surface_correction == "energy":
             k = k * self._energy_factor(k, scene)
@@ -290,13 +291,14 @@ class StateBased(Material):
         if scene.has_ghosts:  # a ghost's neighbourhood is its source's, mirrored
             m = m[scene.ghost_source]
         f = jnp.ones_like(w)
-        if _directional(self.calibration, scene):
+        factor = _angular_factor(self.calibration, scene)
+        if factor == "directional":
             off, r, wl = _lattice_stencil(scene)
             cos4 = 1.0 - 8.0 * (off[:, 0] * off[:, 1]) ** 2 / r**4
             s0, s1, s2 = (jnp.sum(wl * r**2 * cos4**k) for k in range(3))
             a = s0 / (s0 - s1**2 / s2)
             f = a * (1.0 - s1 / s2 * _cos4(bonds))
-        elif _cloud(self.calibration, scene):
+        elif factor == "cloud":
             f = _cloud_factor(w * bonds.length**2, bonds)
         if self.dilatation == "standard":
             B = (self.dim / m)[:, None, None] * jnp.eye(self.dim)
@@ -451,22 +453,22 @@ def _cloud_factor(weight, bonds):
     energy (LPS, weight ω |ξ|² V) or the stiffness tensor (bond-based, weight k |ξ|⁴ V) of every
     homogeneous strain is then isotropic in the bulk, for a lattice of any orientation too."""
     c, s = bonds.xi[..., 0] / bonds.length, bonds.xi[..., 1] / bonds.length
-    h = (jnp.ones_like(c), 1.0 - 8.0 * (c * s) ** 2, 4.0 * c * s * (c * c - s * s))
-    total = bonds.sum(weight)
-    full = total >= 0.99 * jnp.median(total)
-    gram = jnp.stack([jnp.stack([jnp.sum(jnp.where(full, bonds.sum(weight * hk * hl), 0.0)) for hl in h]) for hk in h])
+    h = jnp.stack([jnp.ones_like(c), 1.0 - 8.0 * (c * s) ** 2, 4.0 * c * s * (c * c - s * s)], -1)
+    gram = bonds.sum(weight[..., None, None] * h[..., :, None] * h[..., None, :])  # (N, 3, 3) per particle
+    total = gram[:, 0, 0]
+    gram = jnp.sum(jnp.where((total >= 0.99 * jnp.median(total))[:, None, None], gram, 0.0), 0)
     coef = jnp.linalg.solve(gram, gram[0, 0] * jnp.eye(3, dtype=gram.dtype)[0])
-    return sum(coef[k] * h[k] for k in range(3))
+    return h @ coef
 
 
-def _cloud(calibration: str, scene: Scene) -> bool:
-    """Whether the cloud-averaged angular factor applies (2-D; ``calibration`` of a model)."""
-    return scene.dim == 2 and (calibration == "cloud" or (calibration == "auto" and not scene.lattice))
-
-
-def _directional(calibration: str, scene: Scene) -> bool:
-    """Whether the square-lattice directional factor applies (2-D; ``calibration`` of a model)."""
-    return scene.dim == 2 and (calibration == "directional" or (calibration == "auto" and scene.lattice))
+def _angular_factor(calibration: str, scene: Scene) -> str | None:
+    """The angular bond factor that ``calibration`` (of a model) takes on ``scene``: "directional"
+    (the square lattice's), "cloud" (:func:`_cloud_factor`) or None (plain bonds; always in 3-D)."""
+    if scene.dim != 2 or calibration == "continuum":
+        return None
+    if calibration == "auto":
+        return "directional" if scene.lattice else "cloud"
+    return calibration
 
 
 def _lattice_stencil(scene: Scene):

@@ -167,7 +167,7 @@ def calibrate_plate(dx=5e-4, m=3.0, model="lps", nu=0.3, *, params=("E", "nu"), 
     out = {"model": model, "dx": dx, "m": m, "region": region, "particles_fitted": int(masks[region].size),
            "optimiser": optimiser, "params": list(params), "truth": {n: truth[n] for n in params},
            "start": {n: start[n] for n in params}, "fitted": r.values, "steps": r.steps, "stopped": r.stopped,
-           "time_s": time.perf_counter() - t0, "loss": r.loss, "grad_norm": r.grad_norm, "first_fit": r.values}
+           "time_s": time.perf_counter() - t0, "loss": r.loss, "grad_norm": r.grad_norm}
     out["relative_error"] = {n: r.values[n] / truth[n] - 1 for n in params if n != "horizon"}
     if "horizon" in params:  # the misfit in δ at the fitted E, ν, batched over a grid of horizons
         at = {n: r.values[n] for n in params if n != "horizon"}
@@ -181,7 +181,7 @@ def calibrate_plate(dx=5e-4, m=3.0, model="lps", nu=0.3, *, params=("E", "nu"), 
             restart = float(np.clip(grid[k], low + 1e-3 * (high - low), high - 1e-3 * (high - low)))
             r2 = calibrate(scene, target, params, start={**r.values, "horizon": restart}, mask=masks[region],
                            optimiser=optimiser, steps=steps, gtol=1e-9)
-            out.update(fitted=r2.values, refined_steps=r2.steps, refined_stopped=r2.stopped, loss_refined=r2.loss)
+            out.update(first_fit=r.values, fitted=r2.values, refined_steps=r2.steps, refined_stopped=r2.stopped, loss_refined=r2.loss)
             out["relative_error"] = {n: r2.values[n] / truth[n] - 1 for n in params if n != "horizon"}
         study["fitted"], study["fitted_misfit"] = out["fitted"]["horizon"], (out.get("loss_refined") or r.loss)[-1]
         study["bracket"] = [float(grid[max(k - 1, 0)]), float(grid[min(k + 1, horizons - 1)])]
