@@ -68,6 +68,13 @@ def plate_error(scene, sol, ref) -> float:
     return float(np.linalg.norm(u - u_fem) / np.linalg.norm(u_fem))
 
 
+def top_displacement_error(scene, sol, ref) -> float:
+    """Mean uy of the loaded top layer against the FEM reference's there, minus 1 (> 0: softer)."""
+    top = np.asarray(scene.sets["top"])
+    x = np.asarray(scene.particles.x, dtype=np.float64)[top]
+    return float(np.asarray(sol.u, dtype=np.float64)[top, 1].mean() / ref.displacement_at(x)[:, 1].mean() - 1)
+
+
 def fem_reference():
     from gpd_jax import fem, scenes
 

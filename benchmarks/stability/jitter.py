@@ -1,7 +1,9 @@
 """Irregular clouds: the plate with every particle jittered by up to 0, 10 and 25 % of Δx
 (volumes kept); relative L2 error of u against FEM, and its ratio to the regular grid's. Each
 jittered cloud is solved with the default angular bond factor (``calibration="auto"``, the
-cloud's: ``"cloud"``) and without one (``"continuum"``); the regular grid takes the lattice's.
+cloud's: ``"cloud"``) and without one (``"continuum"``); the regular grid with the lattice's
+(the reference of the ratio) and without one. ``top_uy_error``: the mean top displacement against
+FEM's, minus 1.
 
     python benchmarks/stability/jitter.py [--dx 1e-3 5e-4] [--seeds 3] [--model bond]
 
@@ -13,7 +15,7 @@ from __future__ import annotations
 import argparse
 
 import jax
-from common import fem_reference, jittered_plate, plate_error, table, write
+from common import fem_reference, jittered_plate, plate_error, table, top_displacement_error, write
 
 
 def main():
@@ -31,18 +33,19 @@ def main():
         regular = None
         for fraction in (0.0, 0.1, 0.25):
             for seed in range(1 if fraction == 0 else args.seeds):
-                calibrations = ("directional",) if fraction == 0 else ("cloud", "continuum")
+                calibrations = ("directional", "continuum") if fraction == 0 else ("cloud", "continuum")
                 for calibration in calibrations if args.model != "correspondence" else ("auto",):
                     scene = jittered_plate(dx, 3.0, fraction, seed=seed, model=args.model, calibration=calibration)
                     sol = gpd.solve(scene, "static", rtol=1e-10)
                     err = plate_error(scene, sol, ref)
-                    regular = err if fraction == 0 else regular
+                    regular = err if calibration in ("directional", "auto") and fraction == 0 else regular
                     rows.append(dict(model=args.model, dx_mm=dx * 1e3, jitter=fraction, seed=seed, calibration=calibration,
                                      particles=int(scene.particles.n), iterations=int(sol.iterations),
-                                     converged=bool(sol.converged), error_l2=err, ratio_to_regular=err / regular))
+                                     converged=bool(sol.converged), error_l2=err, ratio_to_regular=err / regular,
+                                     top_uy_error=top_displacement_error(scene, sol, ref)))
                     print(rows[-1])
     print(table(rows, ["model", "dx_mm", "jitter", "seed", "calibration", "particles", "iterations", "converged", "error_l2",
-                       "ratio_to_regular"]))
+                       "ratio_to_regular", "top_uy_error"]))
     write("stability_jitter" if args.model == "bond" else f"stability_jitter_{args.model}", rows)
 
 
