@@ -37,6 +37,11 @@ class Bonds(eqx.Module):
     mask: eqx.AbstractVar[Bool[Array, "N K"]]
 
     @property
+    def unrolls(self) -> bool:
+        """Whether ``pair_sum(..., unroll=True)`` unrolls a loop over bond slots (the grid stencil)."""
+        return False
+
+    @property
     def n_points(self) -> int:
         """Number of particles N of the point functions the bonds act on."""
         return jnp.shape(self.mask)[0]
@@ -63,7 +68,7 @@ class Bonds(eqx.Module):
         quantities: (N, ...) -> (N, 1, ...)."""
         return f[:, None]
 
-    def pair_sum(self, fn, points, bond_data=()):
+    def pair_sum(self, fn, points, bond_data=(), *, unroll: bool = False):
         """Σ_j fn(p_i, p_j, b_ij, ξ_ij, |ξ_ij|) over each particle's bonds, (N, ...).
 
         ``points`` is a pytree of point functions (N, ...), ``bond_data`` one of bond
@@ -71,11 +76,25 @@ class Bonds(eqx.Module):
         (:meth:`neighbour`) and on the bond, with the bond vector and length, and must only
         combine them elementwise and over trailing axes. This is the fused form of
         ``sum(fn(here(p), neighbour(p), b, xi, length))``: the stencil evaluates it one bond
-        slot at a time without forming any (N, K) array.
+        slot at a time without forming any (N, K) array. ``unroll`` asks an implementation to
+        unroll its loop over bond slots where it has one (faster for a small ``fn``, longer to
+        compile); the gather ignores it.
         """
         pi = jax.tree.map(self.here, points)
         pj = jax.tree.map(self.neighbour, points)
         return self.sum(fn(pi, pj, bond_data, self.xi, self.length))
+
+    def projection_sum(self, u: Array, v: Array, c: Array) -> Array:
+        """Σ_j c_ij v_j (ξ ⊗ ξ)(u_j − u_i), (N, d): the linear bond-based force sum (Eq. 84 with
+        c_ij = c ω g / |ξ|³), for displacements u (N, d), a point weight v (N,) (the volume) and a
+        bond coefficient c. Implementations may specialise it (the gather does)."""
+
+        def bond(pi, pj, c, xi, r):
+            (ui, _), (uj, vj) = pi, pj
+            e = sum(xi[..., a] * (uj - ui)[..., a] for a in range(xi.shape[-1]))  # written out: see pair_sum
+            return (e * c * vj)[..., None] * xi
+
+        return self.pair_sum(bond, (u, v), c, unroll=True)
 
     def difference(self, f: Array) -> Array:
         """f_j − f_i on every bond (the peridynamic state of a point function)."""

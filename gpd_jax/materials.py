@@ -63,6 +63,12 @@ class Material(eqx.Module):
 
     #: whether −∂f/∂u is symmetric (V-weighted), i.e. CG applies to the static solve
     symmetric: ClassVar[bool] = True
+    #: whether f(u) is linear and the static solve should apply f itself as its operator where
+    #: the bonds unroll their slot loop (:attr:`Bonds.unrolls`), rather than ``jax.linearize``,
+    #: which hoists the primal work out of the iterations but streams it back as (K, N) arrays
+    #: (measured: the default plate's bond-based solve 0.34 s against 0.45 s unrolled; linearize
+    #: faster on the gather, the rolled stencil, and for LPS)
+    direct_operator: ClassVar[bool] = False
 
     E: jnp.ndarray
     nu: jnp.ndarray
@@ -165,6 +171,8 @@ class BondBased(Material):
     discrete-sum stiffening of the bulk at finite m. ``None`` uses g_ij = 1.
     """
 
+    direct_operator: ClassVar[bool] = True
+
     surface_correction: str | None = eqx.field(static=True)
     calibration: str = eqx.field(static=True)
 
@@ -229,12 +237,7 @@ class BondBased(Material):
 
     def force_density(self, u, scene: Scene, data=None):
         k = self.bond_data(scene) if data is None else data
-
-        def bond(pi, pj, k, xi, r):
-            (ui, _), (uj, vj) = pi, pj
-            return (_dot(xi, uj - ui) * k * vj)[..., None] * xi
-
-        return scene.bonds.pair_sum(bond, (u, scene.volume), k)
+        return scene.bonds.projection_sum(u, scene.volume, k)
 
     def bond_stiffness(self, scene: Scene, data):
         return data * scene.bonds.length**2  # c ω g / |ξ|

@@ -51,6 +51,17 @@ class NeighbourList(Bonds):
     def reverse(self, g):
         return g.at[self.index, self.reverse_index].get(mode="fill", fill_value=0)
 
+    def projection_sum(self, u, v, c):
+        # one component at a time: gathers of (N,) columns with a zero row for the sentinel,
+        # and (N, K) arrays only (XLA:CPU gathers and reduces (N, K, d) arrays several times slower)
+        d = u.shape[1]
+        index = self.index
+        pad = lambda f: jnp.concatenate([f, jnp.zeros((1,), f.dtype)])  # noqa: E731
+        xi = [self.xi[..., a] for a in range(d)]
+        e = sum(xi[a] * (pad(u[:, a])[index] - u[:, a, None]) for a in range(d)) * jnp.where(self.mask, c, 0.0)
+        e = e * pad(v)[index]
+        return jnp.stack([jnp.sum(e * xi[a], 1) for a in range(d)], -1)
+
 
 def build(
     particles: Particles,

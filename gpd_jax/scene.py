@@ -252,6 +252,12 @@ class Scene(eqx.Module):
         u = jnp.where(self.fixed, self.prescribed, u)
         return self.ghost_scale[:, None] * u[self.ghost_source] if self.has_ghosts else u
 
+    def constrain_homogeneous(self, u):
+        """The linear part of :meth:`constrain`: u with 0 on prescribed components and the ghost
+        copies imposed (``constrain(u) = constrain(0) + constrain_homogeneous(u)``)."""
+        u = jnp.where(self.fixed, 0.0, u)
+        return self.ghost_scale[:, None] * u[self.ghost_source] if self.has_ghosts else u
+
     def influence(self):
         """ω(|ξ|, δ) × partial volume on every bond (the weight of every bond sum)."""
         return operators.influence(self.kernel, self.bonds, self.horizon, spacing=self.particles.spacing)

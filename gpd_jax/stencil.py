@@ -32,8 +32,14 @@ from .geometry import Particles
 
 PATHS = ("auto", "stencil", "gather")
 
-#: bond slots per step of the stencil's loop over slots (compile time against loop overhead)
+#: bond slots per step of the stencil's loops over slots (compile time against loop overhead)
 UNROLL = 4
+
+#: the most bond slots :meth:`GridStencil.pair_sum` unrolls into static slices when asked to
+#: (2-D horizons up to m ≈ 4.4; 3-D's K = 122 at m = 3 would compile 122 copies of ``fn``)
+STATIC_SLOTS = 64
+#: ... and the fewest grid nodes (below, the faster compile matters more than the run)
+STATIC_MIN_NODES = 5000
 
 #: the smallest fraction of occupied grid nodes for which ``path="auto"`` takes the stencil
 MIN_FILL = 0.25
@@ -83,6 +89,11 @@ class GridStencil(Bonds):
     def n_bonds(self) -> int:
         """Number of (directed) bonds i -> j."""
         return int(np.asarray(self.mask).sum())
+
+    @property
+    def unrolls(self) -> bool:
+        """Whether ``pair_sum(..., unroll=True)`` unrolls its loop over the K bond slots."""
+        return len(self.offsets) <= STATIC_SLOTS and self.nodes >= STATIC_MIN_NODES
 
     # --- layout ------------------------------------------------------------------------------
     # Nodes are numbered by their flat (C-order) index in the grid padded by ``reach`` on every
@@ -170,25 +181,34 @@ class GridStencil(Bonds):
         total = jax.lax.fori_loop(0, len(self.offsets), body, jnp.zeros(g.shape[1:], g.dtype), unroll=UNROLL)
         return jnp.take(total, self.cell, axis=0)
 
-    def pair_sum(self, fn, points, bond_data=()):
-        # one bond slot per step of a lax.scan (a Python loop over the K slots compiles K copies
-        # of ``fn``: same speed, several times the compile time)
+    def pair_sum(self, fn, points, bond_data=(), *, unroll: bool = False):
+        # ``unroll`` (where :attr:`unrolls`): one static slice per slot in a
+        # Python loop, which XLA fuses into one pass: 2-2.5x faster than the fori_loop's dynamic
+        # slices for a function as small as the bond-based one (no faster for LPS's), but K
+        # copies of ``fn`` to compile. It masks missing neighbours by the occupancy of the far
+        # node, a shifted read like the points' (a where on the (K, G) mask is one more stream
+        # per bond, ~3x slower there); an unoccupied centre node is dropped by the final take.
         padded = jax.tree.map(self._padded, points)
         pi = jax.tree.map(lambda p: self._at(p, 0), padded)
-        n = self.nodes
-        steps = jnp.asarray(self.steps, jnp.int32) + self._base
         k_slots = len(self.offsets)
         bond_data = jax.tree.map(lambda b: jnp.broadcast_to(b, (k_slots,) + jnp.shape(b)[1:]), bond_data)
 
-        def term(k):
-            pj = jax.tree.map(lambda p: jax.lax.dynamic_slice_in_dim(p, steps[k], n, 0), padded)
-            bk = jax.tree.map(lambda b: b[k], bond_data)
-            t = fn(pi, pj, bk, self.xi[k], self.length[k])
-            return jnp.where(_expand(self.mask[k], t.ndim), t, jnp.zeros((), t.dtype))
+        def term(k, read, mask):
+            t = fn(pi, jax.tree.map(read, padded), jax.tree.map(lambda b: b[k], bond_data), self.xi[k], self.length[k])
+            return jnp.where(_expand(mask, t.ndim), t, jnp.zeros((), t.dtype))
 
-        shape = jax.eval_shape(term, 0)
-        init = jnp.zeros(shape.shape, shape.dtype)
-        total = jax.lax.fori_loop(0, k_slots, lambda k, acc: acc + term(k), init, unroll=UNROLL)
+        if unroll and self.unrolls:
+            occupied = self.particle_of_node < self.n
+            total = sum(term(k, lambda p, s=s: self._at(p, s), self._at(occupied, s)) for k, s in enumerate(self.steps))
+        else:
+            steps = jnp.asarray(self.steps, jnp.int32) + self._base
+            n = self.nodes
+
+            def body(k, acc):
+                return acc + term(k, lambda p: jax.lax.dynamic_slice_in_dim(p, steps[k], n, 0), self.mask[k])
+
+            shape = jax.eval_shape(lambda: term(0, lambda p: p[:n], self.mask[0]))
+            total = jax.lax.fori_loop(0, k_slots, body, jnp.zeros(shape.shape, shape.dtype), unroll=UNROLL)
         return jnp.take(total, self.cell, axis=0)
 
     @property
