@@ -23,6 +23,9 @@ class NeighbourList(Bonds):
         length: |ξ|, shape (N, K) [m]; empty slots hold the search radius (never 0).
         reverse_index: slot of i in j's list, so that bond (j, i) is (index, reverse_index).
         radius: the search radius the list was built for [m] (horizon_max + margin).
+        xi_components: the components of ``xi`` as d separate (N, K) arrays, or None:
+            :meth:`projection_sum` reads them (slicing ξ[..., a] out of the (N, K, d) array in
+            every call cost it ~3x in a prototype).
     """
 
     index: Int[Array, "N K"]
@@ -31,6 +34,7 @@ class NeighbourList(Bonds):
     length: Float[Array, "N K"]
     reverse_index: Int[Array, "N K"]
     radius: float = eqx.field(static=True)
+    xi_components: tuple[Float[Array, "N K"], ...] | None = None
 
     @property
     def n(self) -> int:
@@ -57,7 +61,7 @@ class NeighbourList(Bonds):
         d = u.shape[1]
         index = self.index
         pad = lambda f: jnp.concatenate([f, jnp.zeros((1,), f.dtype)])  # noqa: E731
-        xi = [self.xi[..., a] for a in range(d)]
+        xi = self.xi_components or [self.xi[..., a] for a in range(d)]
         e = sum(xi[a] * (pad(u[:, a])[index] - u[:, a, None]) for a in range(d)) * jnp.where(self.mask, c, 0.0)
         e = e * pad(v)[index]
         return jnp.stack([jnp.sum(e * xi[a], 1) for a in range(d)], -1)
@@ -145,4 +149,5 @@ def build(
         length=jnp.asarray(np.linalg.norm(xi, axis=-1), dtype),
         reverse_index=jnp.asarray(reverse),
         radius=radius,
+        xi_components=tuple(jnp.asarray(xi[..., a], dtype) for a in range(xi.shape[-1])),
     )

@@ -126,3 +126,24 @@ def test_static_solves_match_the_gather_path(plates):
     st, ga = plates["lps", "stencil"], plates["lps", "gather"]
     us, ug = gpd.solve(st, rtol=1e-12).u, gpd.solve(ga, rtol=1e-12).u
     assert rel(us, ug) < 1e-9
+
+
+def test_unrolled_bond_sum_and_direct_operator_match_the_rolled_and_gather_paths(plates, monkeypatch):
+    """The unrolled stencil (occupancy masking, and the force itself as the static solve's
+    operator; normally from STATIC_MIN_NODES nodes on), the gather's component-wise
+    projection_sum (with and without stored ξ components) and the generic pair_sum give the same
+    bond-based force, tangent, Jacobi diagonal and static solve."""
+    st, ga = plates["bond", "stencil"], plates["bond", "gather"]
+    u, w = random_u(st), random_u(st, 1)
+    fresh = lambda: eqx.filter_jit(force_tangent_diagonal.__wrapped__)  # noqa: E731  (a new trace)
+    rolled = fresh()(st, u, w)
+    no_components = eqx.tree_at(lambda s: s.bonds.xi_components, ga, None, is_leaf=lambda x: x is None)
+    generic = gpd.bonds.Bonds.projection_sum(ga.bonds, u, ga.volume, ga.material.bond_data(ga))
+    monkeypatch.setattr(stencil, "STATIC_MIN_NODES", 0)
+    assert st.bonds.unrolls and not ga.bonds.unrolls
+    for other in (fresh()(st, u, w), force_tangent_diagonal(ga, u, w), force_tangent_diagonal(no_components, u, w)):
+        for a, b in zip(other, rolled):
+            assert rel(a, b) < 1e-12
+    assert rel(generic, rolled[0]) < 1e-12
+    us = eqx.filter_jit(gpd.solvers.static.solve_static.__wrapped__)(st, rtol=1e-12).u
+    assert rel(us, gpd.solve(ga, rtol=1e-12).u) < 1e-9
