@@ -182,12 +182,12 @@ class GridStencil(Bonds):
         return jnp.take(total, self.cell, axis=0)
 
     def pair_sum(self, fn, points, bond_data=(), *, unroll: bool = False):
-        # ``unroll`` (where :attr:`unrolls`): one static slice per slot in a
-        # Python loop, which XLA fuses into one pass: 2-2.5x faster than the fori_loop's dynamic
-        # slices for a function as small as the bond-based one (no faster for LPS's), but K
-        # copies of ``fn`` to compile. It masks missing neighbours by the occupancy of the far
-        # node, a shifted read like the points' (a where on the (K, G) mask is one more stream
-        # per bond, ~3x slower there); an unoccupied centre node is dropped by the final take.
+        # ``unroll`` (where :attr:`unrolls`): one static slice per slot in a Python loop, which
+        # XLA fuses into one pass: 2-4x faster than the fori_loop's dynamic slices for a function
+        # as small as the bond-based one (no faster for LPS's), but K copies of ``fn`` to
+        # compile. It masks missing neighbours by the occupancy of the far node, a shifted read
+        # like the points' (a where on the (K, G) mask is one more stream per bond, ~3x slower
+        # there); an unoccupied centre node is dropped by the final take.
         padded = jax.tree.map(self._padded, points)
         pi = jax.tree.map(lambda p: self._at(p, 0), padded)
         k_slots = len(self.offsets)

@@ -244,8 +244,9 @@ def solve_static(scene: Scene, *, rtol: float = 1e-8, max_steps: int = 20_000, k
     """Solve −V ∂f/∂u · δu = V (f_int(u_D) + b) on the free components, u = u_D + δu.
 
     The operator is ``jax.linearize`` of the internal force at the Dirichlet lift u_D (exact for
-    the linear models; or the force itself, :func:`linear_force`), applied matrix-free and scaled symmetrically by the Jacobi diagonal
-    (equivalent to Jacobi-preconditioned Krylov); ``rtol`` bounds ||D^{-1/2} r|| / ||D^{-1/2} b||.
+    the linear models) or the force itself (:func:`linear_force`), applied matrix-free and
+    scaled symmetrically by the Jacobi diagonal (equivalent to Jacobi-preconditioned Krylov);
+    ``rtol`` bounds ||D^{-1/2} r|| / ||D^{-1/2} b||.
     ``krylov``: "cg", "bicgstab", "gmres" (restarted every ``restart`` iterations) or "auto"
     (:func:`choose_krylov`). ``preconditioner``: "jacobi" (the scaling alone), "multigrid" (one
     V-cycle of :mod:`~gpd_jax.solvers.multigrid` per iteration, on a grid: iteration counts
