@@ -66,7 +66,7 @@ class Material(eqx.Module):
     #: whether f(u) is linear and the static solve should apply f itself as its operator where
     #: the bonds unroll their slot loop (:attr:`Bonds.unrolls`), rather than ``jax.linearize``,
     #: which hoists the primal work out of the iterations but streams it back as (K, N) arrays
-    #: (measured: the default plate's bond-based solve 0.34 s against 0.45 s unrolled; linearize
+    #: (measured ad hoc: the default plate's bond-based solve 0.34 s against 0.45 s unrolled; linearize
     #: faster on the gather, the rolled stencil, and for LPS)
     direct_operator: ClassVar[bool] = False
 

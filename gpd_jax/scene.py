@@ -249,13 +249,14 @@ class Scene(eqx.Module):
 
     def constrain(self, u):
         """u with the Dirichlet values and the ghost copies imposed."""
-        u = jnp.where(self.fixed, self.prescribed, u)
-        return self.ghost_scale[:, None] * u[self.ghost_source] if self.has_ghosts else u
+        return self._ghosted(jnp.where(self.fixed, self.prescribed, u))
 
     def constrain_homogeneous(self, u):
         """The linear part of :meth:`constrain`: u with 0 on prescribed components and the ghost
         copies imposed (``constrain(u) = constrain(0) + constrain_homogeneous(u)``)."""
-        u = jnp.where(self.fixed, 0.0, u)
+        return self._ghosted(jnp.where(self.fixed, 0.0, u))
+
+    def _ghosted(self, u):
         return self.ghost_scale[:, None] * u[self.ghost_source] if self.has_ghosts else u
 
     def influence(self):

@@ -61,6 +61,16 @@ def lifted(scene: Scene):
     return scene.constrain(jnp.zeros_like(scene.prescribed))
 
 
+def linear_force(scene: Scene, data, u0):
+    """δu -> ∂f/∂u · δu at u0 on constrained displacements: f(constrain_homogeneous(δu)) itself
+    for a material with :attr:`~gpd_jax.materials.Material.direct_operator` (linear f) on bonds
+    that unroll (:attr:`~gpd_jax.bonds.Bonds.unrolls`), ``jax.linearize`` of f ∘ constrain at u0
+    otherwise."""
+    if scene.material.direct_operator and scene.bonds.unrolls:
+        return lambda du: internal_force(scene.constrain_homogeneous(du), scene, data)
+    return jax.linearize(lambda u: internal_force(scene.constrain(u), scene, data), u0)[1]
+
+
 def residual_force(u, scene: Scene, data):
     """V_i (f_int + b) on free components, 0 on the others [N], for u constrained by the scene."""
     vol = scene.volume[:, None]
@@ -115,7 +125,7 @@ def stable_time_step(scene: Scene, data=None, *, estimate: str = "bound", iterat
     free = ~scene.fixed
     vol = scene.volume[:, None]
     root_mass = jnp.sqrt(density * vol)
-    _, f_lin = jax.linearize(lambda u: internal_force(scene.constrain(u), scene, data), lifted(scene))
+    f_lin = linear_force(scene, data, lifted(scene))
 
     def operator(z):  # M^{-1/2} K M^{-1/2} z on the free components
         return jnp.where(free, -vol * f_lin(jnp.where(free, z / root_mass, 0.0)) / root_mass, 0.0)

@@ -7,10 +7,10 @@ import jax
 import jax.numpy as jnp
 import lineax as lx
 
-from ..equations import internal_force
 from ..scene import Scene
 from ..stencil import GridStencil
-from ._common import Solution, error_if_not_finite, in_jit_checks, lifted, load_norm, residual_force, stiffness_diagonal
+from ._common import (Solution, error_if_not_finite, in_jit_checks, lifted, linear_force, load_norm, residual_force,
+                      stiffness_diagonal)
 from .multigrid import GridVCycle
 
 
@@ -228,25 +228,15 @@ def scaled_operator(scene: Scene, data, linear):
     return matvec, s
 
 
-def linear_force(scene: Scene, data, u0):
-    """δu -> ∂f/∂u · δu at u0 on constrained displacements: f(constrain_homogeneous(δu)) itself
-    for a material with :attr:`~gpd_jax.materials.Material.direct_operator` (linear f) on bonds
-    that unroll (:attr:`~gpd_jax.bonds.Bonds.unrolls`), ``jax.linearize`` of f ∘ constrain at u0
-    otherwise."""
-    if scene.material.direct_operator and scene.bonds.unrolls:
-        return lambda du: internal_force(scene.constrain_homogeneous(du), scene, data)
-    return jax.linearize(lambda u: internal_force(scene.constrain(u), scene, data), u0)[1]
-
-
 @eqx.filter_jit
 def solve_static(scene: Scene, *, rtol: float = 1e-8, max_steps: int = 20_000, krylov: str = "auto", restart: int = 100,
                  preconditioner: str = "auto", checks: bool = False) -> Solution:
     """Solve −V ∂f/∂u · δu = V (f_int(u_D) + b) on the free components, u = u_D + δu.
 
     The operator is ``jax.linearize`` of the internal force at the Dirichlet lift u_D (exact for
-    the linear models) or the force itself (:func:`linear_force`), applied matrix-free and
-    scaled symmetrically by the Jacobi diagonal (equivalent to Jacobi-preconditioned Krylov);
-    ``rtol`` bounds ||D^{-1/2} r|| / ||D^{-1/2} b||.
+    the linear models) or the force itself (:func:`~gpd_jax.solvers._common.linear_force`),
+    applied matrix-free and scaled symmetrically by the Jacobi diagonal (equivalent to
+    Jacobi-preconditioned Krylov); ``rtol`` bounds ||D^{-1/2} r|| / ||D^{-1/2} b||.
     ``krylov``: "cg", "bicgstab", "gmres" (restarted every ``restart`` iterations) or "auto"
     (:func:`choose_krylov`). ``preconditioner``: "jacobi" (the scaling alone), "multigrid" (one
     V-cycle of :mod:`~gpd_jax.solvers.multigrid` per iteration, on a grid: iteration counts
