@@ -38,7 +38,7 @@ class Bonds(eqx.Module):
 
     @property
     def unrolls(self) -> bool:
-        """Whether ``pair_sum(..., unroll=True)`` unrolls a loop over bond slots (the grid stencil)."""
+        """Whether :meth:`projection_sum` unrolls a loop over bond slots (the grid stencil)."""
         return False
 
     @property
@@ -68,7 +68,7 @@ class Bonds(eqx.Module):
         quantities: (N, ...) -> (N, 1, ...)."""
         return f[:, None]
 
-    def pair_sum(self, fn, points, bond_data=(), *, unroll: bool = False):
+    def pair_sum(self, fn, points, bond_data=()):
         """Σ_j fn(p_i, p_j, b_ij, ξ_ij, |ξ_ij|) over each particle's bonds, (N, ...).
 
         ``points`` is a pytree of point functions (N, ...), ``bond_data`` one of bond
@@ -76,9 +76,7 @@ class Bonds(eqx.Module):
         (:meth:`neighbour`) and on the bond, with the bond vector and length, and must only
         combine them elementwise and over trailing axes. This is the fused form of
         ``sum(fn(here(p), neighbour(p), b, xi, length))``: the stencil evaluates it one bond
-        slot at a time without forming any (N, K) array. ``unroll`` asks an implementation to
-        unroll its loop over bond slots where it has one (faster for a small ``fn``, longer to
-        compile); the gather ignores it.
+        slot at a time without forming any (N, K) array.
         """
         pi = jax.tree.map(self.here, points)
         pj = jax.tree.map(self.neighbour, points)
@@ -87,14 +85,14 @@ class Bonds(eqx.Module):
     def projection_sum(self, u: Array, v: Array, c: Array) -> Array:
         """Σ_j c_ij v_j (ξ ⊗ ξ)(u_j − u_i), (N, d): the linear bond-based force sum (Eq. 84 with
         c_ij = c ω g / |ξ|³), for displacements u (N, d), a point weight v (N,) (the volume) and a
-        bond coefficient c. Implementations may specialise it (the gather does)."""
+        bond coefficient c. Implementations may specialise it (the gather and the stencil do)."""
 
         def bond(pi, pj, c, xi, r):
             (ui, _), (uj, vj) = pi, pj
             e = sum(xi[..., a] * (uj - ui)[..., a] for a in range(xi.shape[-1]))  # written out: see pair_sum
             return (e * c * vj)[..., None] * xi
 
-        return self.pair_sum(bond, (u, v), c, unroll=True)
+        return self.pair_sum(bond, (u, v), c)
 
     def difference(self, f: Array) -> Array:
         """f_j − f_i on every bond (the peridynamic state of a point function)."""

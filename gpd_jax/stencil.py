@@ -35,7 +35,7 @@ PATHS = ("auto", "stencil", "gather")
 #: bond slots per step of the stencil's loops over slots (compile time against loop overhead)
 UNROLL = 4
 
-#: the most bond slots :meth:`GridStencil.pair_sum` unrolls into static slices when asked to
+#: the most bond slots :meth:`GridStencil.projection_sum` unrolls into static slices
 #: (2-D horizons up to m ≈ 4.4; 3-D's K = 122 at m = 3 would compile 122 copies of ``fn``)
 STATIC_SLOTS = 64
 #: ... and the fewest grid nodes (below, the faster compile matters more than the run)
@@ -92,7 +92,7 @@ class GridStencil(Bonds):
 
     @property
     def unrolls(self) -> bool:
-        """Whether ``pair_sum(..., unroll=True)`` unrolls its loop over the K bond slots."""
+        """Whether :meth:`projection_sum` unrolls its loop over the K bond slots."""
         return len(self.offsets) <= STATIC_SLOTS and self.nodes >= STATIC_MIN_NODES
 
     # --- layout ------------------------------------------------------------------------------
@@ -181,35 +181,48 @@ class GridStencil(Bonds):
         total = jax.lax.fori_loop(0, len(self.offsets), body, jnp.zeros(g.shape[1:], g.dtype), unroll=UNROLL)
         return jnp.take(total, self.cell, axis=0)
 
-    def pair_sum(self, fn, points, bond_data=(), *, unroll: bool = False):
-        # ``unroll`` (where :attr:`unrolls`): one static slice per slot in a Python loop, which
-        # XLA fuses into one pass: 2-4x faster than the fori_loop's dynamic slices for a function
-        # as small as the bond-based one (no faster for LPS's), but K copies of ``fn`` to
-        # compile. It masks missing neighbours by the occupancy of the far node, a shifted read
-        # like the points' (a where on the (K, G) mask is one more stream per bond, ~3x slower
-        # there); an unoccupied centre node is dropped by the final take.
+    def pair_sum(self, fn, points, bond_data=()):
         padded = jax.tree.map(self._padded, points)
         pi = jax.tree.map(lambda p: self._at(p, 0), padded)
-        k_slots = len(self.offsets)
-        bond_data = jax.tree.map(lambda b: jnp.broadcast_to(b, (k_slots,) + jnp.shape(b)[1:]), bond_data)
+        steps = jnp.asarray(self.steps, jnp.int32) + self._base
+        n = self.nodes
+        bond_data = jax.tree.map(lambda b: jnp.broadcast_to(b, (len(self.offsets),) + jnp.shape(b)[1:]), bond_data)
 
-        def term(k, read, mask):
+        def term(k, read):
             t = fn(pi, jax.tree.map(read, padded), jax.tree.map(lambda b: b[k], bond_data), self.xi[k], self.length[k])
-            return jnp.where(_expand(mask, t.ndim), t, jnp.zeros((), t.dtype))
+            return jnp.where(_expand(self.mask[k], t.ndim), t, jnp.zeros((), t.dtype))
 
-        if unroll and self.unrolls:
-            occupied = self.particle_of_node < self.n
-            total = sum(term(k, lambda p, s=s: self._at(p, s), self._at(occupied, s)) for k, s in enumerate(self.steps))
-        else:
-            steps = jnp.asarray(self.steps, jnp.int32) + self._base
-            n = self.nodes
+        def body(k, acc):
+            return acc + term(k, lambda p: jax.lax.dynamic_slice_in_dim(p, steps[k], n, 0))
 
-            def body(k, acc):
-                return acc + term(k, lambda p: jax.lax.dynamic_slice_in_dim(p, steps[k], n, 0), self.mask[k])
-
-            shape = jax.eval_shape(lambda: term(0, lambda p: p[:n], self.mask[0]))
-            total = jax.lax.fori_loop(0, k_slots, body, jnp.zeros(shape.shape, shape.dtype), unroll=UNROLL)
+        shape = jax.eval_shape(lambda: term(0, lambda p: p[:n]))
+        total = jax.lax.fori_loop(0, len(self.offsets), body, jnp.zeros(shape.shape, shape.dtype), unroll=UNROLL)
         return jnp.take(total, self.cell, axis=0)
+
+    def projection_sum(self, u, v, c):
+        # Where :attr:`unrolls`: one static slice per slot in a Python loop, which XLA fuses into
+        # one pass (2-4x faster than the fori_loop's dynamic slices for a sum this small, but K
+        # copies to compile), on component planes (G,) rather than (G, d) points (XLA:CPU
+        # vectorises a minor axis of length d poorly), skipping the zero components of each
+        # offset. Missing neighbours are masked by the occupancy of the far node, a shifted read
+        # like the points' (a where on the (K, G) mask is one more stream per bond, ~3x slower
+        # there); an unoccupied centre node is dropped by the final take.
+        if not self.unrolls:
+            return super().projection_sum(u, v, c)
+        d = u.shape[-1]
+        plane = [self._padded(u[:, a]) for a in range(d)]
+        volume, occupied = self._padded(v), self.particle_of_node < self.n
+        centre = [self._at(p, 0) for p in plane]
+        c = jnp.broadcast_to(c, (len(self.offsets),) + jnp.shape(c)[1:])
+        total = [jnp.zeros(self.nodes, u.dtype) for _ in range(d)]
+        for k, (offset, step) in enumerate(zip(self.offsets, self.steps)):
+            axes = [a for a in range(d) if offset[a]]
+            xi = self.xi[k, 0]
+            stretch = sum(xi[a] * (self._at(plane[a], step) - centre[a]) for a in axes)
+            t = jnp.where(self._at(occupied, step), stretch * c[k] * self._at(volume, step), 0.0)
+            for a in axes:
+                total[a] = total[a] + t * xi[a]
+        return jnp.take(jnp.stack(total, -1), self.cell, axis=0)
 
     @property
     def steps(self) -> tuple[int, ...]:

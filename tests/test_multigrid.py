@@ -16,14 +16,30 @@ def plate():
 
 
 def test_spring_network_has_rigid_modes_and_passes_the_patch_test():
-    # L u = 0 for a translation and, away from the edges, for any linear field
+    # L u = 0 for a translation and, away from the edges, for any linear field (fields are (d, *grid))
     occupied = jnp.ones((9, 8), bool)
-    free = jnp.ones((9, 8, 2), bool)
-    x = jnp.stack(jnp.meshgrid(jnp.arange(9.0), jnp.arange(8.0), indexing="ij"), -1)
-    shift = jnp.broadcast_to(jnp.array([0.3, -0.2]), (9, 8, 2))
+    free = jnp.ones((2, 9, 8), bool)
+    x = jnp.stack(jnp.meshgrid(jnp.arange(9.0), jnp.arange(8.0), indexing="ij"))
+    shift = jnp.broadcast_to(jnp.array([0.3, -0.2])[:, None, None], (2, 9, 8))
     np.testing.assert_allclose(multigrid._apply(shift, occupied, free), 0.0, atol=1e-12)
-    linear = x @ jnp.array([[0.1, 0.05], [0.02, -0.07]]).T
-    np.testing.assert_allclose(multigrid._apply(linear, occupied, free)[1:-1, 1:-1], 0.0, atol=1e-12)
+    linear = jnp.einsum("ab,bij->aij", jnp.array([[0.1, 0.05], [0.02, -0.07]]), x)
+    np.testing.assert_allclose(multigrid._apply(linear, occupied, free)[:, 1:-1, 1:-1], 0.0, atol=1e-12)
+
+
+def test_spring_network_is_symmetric_with_the_stated_diagonal_and_an_exact_coarsest_solve():
+    # an L-shaped grid with part of an edge prescribed: L is symmetric on the free components, its
+    # diagonal is _diagonal's, and the coarsest level's dense pseudo-inverse inverts it there
+    occupied = jnp.ones((5, 6), bool).at[3:, 4:].set(False)
+    free = jnp.broadcast_to(occupied, (2, 5, 6)).at[:, 0, :3].set(False)
+    size = 2 * 5 * 6
+    L = jax.vmap(lambda e: jnp.where(free, multigrid._apply(jnp.where(free, e.reshape(2, 5, 6), 0.0), occupied, free),
+                                     0.0).ravel())(jnp.eye(size))
+    np.testing.assert_allclose(L, L.T, atol=1e-14)
+    on = np.asarray(free).ravel()
+    np.testing.assert_allclose(np.diag(L)[on], np.asarray(multigrid._diagonal(occupied, free)).ravel()[on], rtol=1e-14)
+    M = multigrid._dense_inverse(occupied, free)
+    r = jnp.where(free, jnp.asarray(np.random.default_rng(1).normal(size=(2, 5, 6))), 0.0).ravel()
+    np.testing.assert_allclose(L @ (M @ r), r, atol=1e-10)
 
 
 def test_vcycle_is_symmetric_positive_definite_and_identity_free_on_fixed_components(plate):

@@ -3,12 +3,15 @@
 The nonlocal operator is spectrally equivalent, on smooth fields, to local elasticity; so is a
 spring network between nearest and face-diagonal grid neighbours (unit axis springs, ½ on the
 diagonals). One symmetric V-cycle of that network (damped Jacobi smoothing, aggregation of 2^d
-nodes per coarse node, the same network rediscretised on every level) approximates its inverse
-at the cost of a few local stencil sweeps, and preconditions Krylov solves of the nonlocal
-operator with an iteration count that barely grows with the number of particles (Jacobi's grows
-like 1/Δx). The V-cycle depends only on the grid's occupancy and on which components are
-prescribed, never on material parameters, so it is the same under ``jax.grad`` or ``jax.vmap``
-over E, ν or the horizon, and compiles into the solve (CPU or GPU).
+nodes per coarse node, the same network rediscretised on every level, a dense solve on the
+coarsest) approximates its inverse at the cost of a few local stencil sweeps, and preconditions
+Krylov solves of the nonlocal operator with an iteration count that barely grows with the
+number of particles (Jacobi's grows like 1/Δx). The V-cycle depends only on the grid's occupancy
+and on which components are prescribed, never on material parameters, so it is the same under
+``jax.grad`` or ``jax.vmap`` over E, ν or the horizon, and compiles into the solve (CPU or GPU).
+
+Grid fields are stored component first, (d, n_1, ..., n_d): each sweep is then one fused pass
+over contiguous planes (XLA:CPU vectorises a trailing axis of length d poorly).
 """
 
 from __future__ import annotations
@@ -21,67 +24,89 @@ import numpy as np
 
 from ..stencil import GridStencil
 
-#: Jacobi sweeps before and after each coarse correction, their damping, and the sweeps of the
-#: coarsest level's solve
-SWEEPS, DAMPING, COARSEST_SWEEPS = 3, 0.6, 60
-#: coarsening stops when a level has at most this many nodes along its shortest axis
-COARSEST = 4
+#: Jacobi sweeps before and after each coarse correction, and their damping
+SWEEPS, DAMPING = 3, 0.6
+#: coarsening stops at the first level with at most this many components (d × nodes), which is
+#: solved exactly (a dense pseudo-inverse of its network, built once per solve)
+COARSEST = 64
 
 
 def _springs(d: int):
-    """Half of the spring offsets (the other half are their negatives) and their weights."""
-    offsets = [o for o in itertools.product((-1, 0, 1), repeat=d) if o > (0,) * d and sum(map(abs, o)) <= 2]
+    """Every spring offset o (both signs), its unit vector and its weight."""
+    offsets = [o for o in itertools.product((-1, 0, 1), repeat=d) if 0 < sum(map(abs, o)) <= 2]
     return [(o, np.asarray(o, float) / np.linalg.norm(o), 1.0 if sum(map(abs, o)) == 1 else 0.5) for o in offsets]
 
 
-def _shift(a, o):
-    """a[i + o] on the grid (spatial axes first), zero outside."""
+def _halo(a, d):
+    """a padded by one zero node on its last d (spatial) axes."""
+    return jnp.pad(a, [(0, 0)] * (a.ndim - d) + [(1, 1)] * d)
+
+
+def _read(padded, o):
+    """a[..., i + o] from ``_halo(a)``: the node across offset o, zero outside the grid."""
     d = len(o)
-    p = jnp.pad(a, [(1, 1)] * d + [(0, 0)] * (a.ndim - d))
-    return p[tuple(slice(1 + k, 1 + k + n) for k, n in zip(o, a.shape[:d]))]
+    return padded[(...,) + tuple(slice(1 + k, n - 1 + k) for k, n in zip(o, padded.shape[-d:]))]
 
 
 def _apply(u, occupied, free):
-    """L u: the spring network's stiffness (−∂f/∂u) on free components, identity elsewhere."""
+    """L u for u of shape (d, *grid): the spring network's stiffness (−∂f/∂u) on free
+    components, identity elsewhere. Every spring i–j = i + o is summed from both ends."""
     d = occupied.ndim
-    f = jnp.zeros_like(u)
+    up, op = _halo(u, d), _halo(occupied, d)
+    f = [0.0] * d
     for o, n, w in _springs(d):
-        bond = occupied & _shift(occupied, o)
-        t = w * jnp.where(bond, (_shift(u, o) - u) @ n, 0.0)[..., None] * n  # on i from j = i + o
-        f = f + t - _shift(t, tuple(-k for k in o))  # and its reaction on j
-    return jnp.where(free, -f, u)
+        du = _read(up, o) - u
+        stretch = sum(n[a] * du[a] for a in range(d) if n[a])
+        t = jnp.where(occupied & _read(op, o), w * stretch, 0.0)
+        f = [f[a] + n[a] * t if n[a] else f[a] for a in range(d)]
+    return jnp.where(free, -jnp.stack(f), u)
 
 
 def _diagonal(occupied, free):
     d = occupied.ndim
-    diag = jnp.zeros(occupied.shape + (d,))
+    op = _halo(occupied, d)
+    diag = [0.0] * d
     for o, n, w in _springs(d):
-        bond = (occupied & _shift(occupied, o)).astype(diag.dtype)
-        diag = diag + w * (bond + _shift(bond, tuple(-k for k in o)))[..., None] * n**2
+        bond = (occupied & _read(op, o)).astype(float)
+        diag = [diag[a] + w * n[a] ** 2 * bond for a in range(d)]
+    diag = jnp.stack(diag)
     return jnp.where(free & (diag > 0), diag, 1.0)
 
 
-def _blocks(a, d):
-    """View a grid (padded to even sizes) as (n_1/2, 2, n_2/2, 2, ..., trailing)."""
-    pad = [(0, n % 2) for n in a.shape[:d]] + [(0, 0)] * (a.ndim - d)
-    a = jnp.pad(a, pad)
-    shape = sum(((n // 2, 2) for n in a.shape[:d]), ()) + a.shape[d:]
-    return a.reshape(shape), tuple(range(1, 2 * d, 2))
+def _aggregate(a, d, reduce):
+    """Reduce the 2^d-node blocks of a grid field (last d axes, padded to even sizes)."""
+    lead = a.shape[: a.ndim - d]
+    a = jnp.pad(a, [(0, 0)] * len(lead) + [(0, n % 2) for n in a.shape[-d:]])
+    blocks = a.reshape(lead + sum(((n // 2, 2) for n in a.shape[-d:]), ()))
+    return reduce(blocks, axis=tuple(len(lead) + 1 + 2 * i for i in range(d)))
 
 
 def _coarsen(occupied, free):
     d = occupied.ndim
-    occ, axes = _blocks(occupied, d)
-    fixed, _ = _blocks(occupied[..., None] & ~free, d)
-    coarse = occ.any(axes)
-    return coarse, coarse[..., None] & ~fixed.any(axes)
+    coarse = _aggregate(occupied, d, jnp.any)
+    return coarse, coarse & ~_aggregate(occupied & ~free, d, jnp.any)
 
 
 def _prolong(uc, shape):
     d = len(shape)
-    for axis in range(d):
+    for axis in range(uc.ndim - d, uc.ndim):
         uc = jnp.repeat(uc, 2, axis=axis)
-    return uc[tuple(slice(0, n) for n in shape)]
+    return uc[(...,) + tuple(slice(0, n) for n in shape)]
+
+
+def _dense_inverse(occupied, free):
+    """Pseudo-inverse of the network restricted to the free components (identity elsewhere), as a
+    symmetric matrix on the flattened (d, *grid) field."""
+    shape = free.shape
+    size = int(np.prod(shape))
+
+    def column(e):
+        e = jnp.where(free, e.reshape(shape), 0.0)
+        return jnp.where(free, _apply(e, occupied, free), 0.0).ravel()
+
+    L = jax.vmap(column)(jnp.eye(size))
+    inverse = jnp.linalg.pinv(L, hermitian=True)
+    return 0.5 * (inverse + inverse.T)
 
 
 class GridVCycle:
@@ -93,37 +118,38 @@ class GridVCycle:
         self.node = bonds.grid_nodes()  # (N,) flat node of every particle in the unpadded grid
         size = int(np.prod(self.shape))
         occupied = jnp.zeros(size, bool).at[self.node].set(True).reshape(self.shape)
-        free = jnp.zeros((size, d), bool).at[self.node].set(~fixed).reshape(self.shape + (d,))
+        free = jnp.zeros((d, size), bool).at[:, self.node].set(~fixed.T).reshape((d,) + self.shape)
         self.levels = [(occupied, free)]
-        while min(self.levels[-1][0].shape) > COARSEST:
+        while d * self.levels[-1][0].size > COARSEST:
             self.levels.append(_coarsen(*self.levels[-1]))
-        self.diagonals = [_diagonal(*level) for level in self.levels]
+        self.diagonals = [_diagonal(*level) for level in self.levels[:-1]]
+        self.coarsest = _dense_inverse(*self.levels[-1])
 
     def diagonal(self):
         """diag L on the particles (N, d): to scale M against the operator it preconditions."""
-        return self.diagonals[0].reshape(-1, self.d)[self.node]
+        return self.diagonals[0].reshape(self.d, -1)[:, self.node].T
 
     def __call__(self, r):
-        grid = jnp.zeros((int(np.prod(self.shape)), self.d), r.dtype).at[self.node].set(r).reshape(self.shape + (self.d,))
-        return self._cycle(grid, 0).reshape(-1, self.d)[self.node]
+        size = int(np.prod(self.shape))
+        grid = jnp.zeros((self.d, size), r.dtype).at[:, self.node].set(r.T).reshape((self.d,) + self.shape)
+        return self._cycle(grid, 0).reshape(self.d, -1)[:, self.node].T
 
-    def _smooth(self, x, r, level, sweeps):
+    def _smooth(self, x, r, level):
         occupied, free = self.levels[level]
         diag = self.diagonals[level].astype(r.dtype)
 
         def sweep(_, x):  # damped Jacobi
             return x + DAMPING * jnp.where(free, r - _apply(x, occupied, free), 0.0) / diag
 
-        return jax.lax.fori_loop(0, sweeps, sweep, x)
+        return jax.lax.fori_loop(0, SWEEPS, sweep, x)
 
     def _cycle(self, r, level):
         occupied, free = self.levels[level]
         r = jnp.where(free, r, 0.0)
-        x = jnp.zeros_like(r)
         if level == len(self.levels) - 1:
-            return self._smooth(x, r, level, COARSEST_SWEEPS)
-        x = self._smooth(x, r, level, SWEEPS)
-        residual, axes = _blocks(jnp.where(free, r - _apply(x, occupied, free), 0.0), self.d)
-        coarse = self._cycle(residual.sum(axes), level + 1)  # forces add up over the aggregate
+            return (self.coarsest.astype(r.dtype) @ r.ravel()).reshape(r.shape)
+        x = self._smooth(jnp.zeros_like(r), r, level)
+        residual = jnp.where(free, r - _apply(x, occupied, free), 0.0)
+        coarse = self._cycle(_aggregate(residual, self.d, jnp.sum), level + 1)  # forces add up over the aggregate
         x = x + jnp.where(free, _prolong(coarse, occupied.shape), 0.0)
-        return self._smooth(x, r, level, SWEEPS)
+        return self._smooth(x, r, level)
