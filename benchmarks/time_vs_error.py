@@ -2,9 +2,13 @@
 float64, several Δx and m) beside scikit-fem P1 and P2 at several mesh sizes.
 
     python benchmarks/time_vs_error.py            # Δx ∈ {1, 0.5, 0.25, 0.125} mm × m ∈ {2, 3, 4}
-                                                  # × {static, relaxation} × {float32, float64}
+                                                  # × {static, static-multigrid, relaxation}
+                                                  # × {float32, float64}
     python benchmarks/time_vs_error.py --quick    # Δx ∈ {1, 0.5} mm, m = 3
     python benchmarks/time_vs_error.py --dx 5e-4 --m 3 --methods static --dtypes float64
+
+"static" is the static solve with its default ("auto") preconditioner, Jacobi below 20 000
+particles; "static-multigrid" the same solve with the grid multigrid V-cycle.
 
 Every gpd-jax case runs in its own process (clean compile cache, its own peak memory, float32 or
 float64 for the whole process) through :func:`gpd_jax.study.run_plate`: wall time of the solve
@@ -33,16 +37,20 @@ import numpy as np
 
 RESULTS = pathlib.Path(__file__).parent / "results"
 RTOL = {("static", "float64"): 1e-8, ("static", "float32"): 1e-5, ("relaxation", "float64"): 1e-6, ("relaxation", "float32"): 1e-5}
+METHODS = ("static", "static-multigrid", "relaxation")
 
 
-def worker(dx, m, method, dtype):
+def worker(dx, m, label, dtype):
     import jax
 
     jax.config.update("jax_enable_x64", dtype == "float64")
     from gpd_jax import study
 
+    method = label.split("-")[0]
     rtol = RTOL[(method, dtype)]
     opts = {"rtol": rtol}
+    if label == "static-multigrid":
+        opts["preconditioner"] = "multigrid"
     if method == "static" and dtype == "float32":
         opts["krylov"] = "gmres"  # BiCGStab breaks down in float32 on this plate (residual 0.11 at Δx = 1 mm)
     if method == "relaxation":
@@ -51,7 +59,7 @@ def worker(dx, m, method, dtype):
     q = res.quantities
     out = {k: q[k] for k in ("particles", "bonds", "iterations", "residual", "converged", "error_l2", "error_l2_interior",
                               "time_setup_s", "time_compile_s", "time_solve_s")}
-    out.update(dx=dx, m=m, method=method, dtype=dtype, rtol=rtol, bond_path=type(res.scene.bonds).__name__,
+    out.update(dx=dx, m=m, method=label, dtype=dtype, rtol=rtol, bond_path=type(res.scene.bonds).__name__,
                peak_rss_mb=resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024)
     print("RESULT " + json.dumps(out))
 
@@ -122,7 +130,7 @@ def main():
     ap.add_argument("--quick", action="store_true")
     ap.add_argument("--dx", type=float, nargs="+", default=None)
     ap.add_argument("--m", type=float, nargs="+", default=None)
-    ap.add_argument("--methods", nargs="+", default=["static", "relaxation"])
+    ap.add_argument("--methods", nargs="+", default=list(METHODS), choices=METHODS)
     ap.add_argument("--dtypes", nargs="+", default=["float64", "float32"])
     ap.add_argument("--fem-levels", type=int, nargs="+", default=None)
     ap.add_argument("--max-seconds", type=float, default=600.0, help="skip relaxation beyond Δx where static took this long / 20")
@@ -189,7 +197,8 @@ def plot(rows, fem_rows, front, path):
     except ImportError:
         return
     fig, ax = plt.subplots(figsize=(7, 4.5))
-    marks = {("static", "float64"): "o", ("static", "float32"): "v", ("relaxation", "float64"): "s", ("relaxation", "float32"): "^"}
+    marks = {("static", "float64"): "o", ("static", "float32"): "v", ("static-multigrid", "float64"): "D",
+             ("static-multigrid", "float32"): "d", ("relaxation", "float64"): "s", ("relaxation", "float32"): "^"}
     for key, mk in marks.items():
         sel = [r for r in rows if (r["method"], r["dtype"]) == key]
         if sel:

@@ -15,15 +15,20 @@ def plate():
     return gpd.scenes.plate_with_hole(1e-3, 3.0, "bond")
 
 
-def test_spring_network_has_rigid_modes_and_passes_the_patch_test():
+@pytest.mark.parametrize("shape", [(9, 8), (6, 5, 7)])
+def test_spring_network_has_rigid_modes_and_passes_the_patch_test(shape):
     # L u = 0 for a translation and, away from the edges, for any linear field (fields are (d, *grid))
-    occupied = jnp.ones((9, 8), bool)
-    free = jnp.ones((2, 9, 8), bool)
-    x = jnp.stack(jnp.meshgrid(jnp.arange(9.0), jnp.arange(8.0), indexing="ij"))
-    shift = jnp.broadcast_to(jnp.array([0.3, -0.2])[:, None, None], (2, 9, 8))
+    d = len(shape)
+    occupied = jnp.ones(shape, bool)
+    free = jnp.ones((d,) + shape, bool)
+    x = jnp.stack(jnp.meshgrid(*(jnp.arange(float(n)) for n in shape), indexing="ij"))
+    rng = np.random.default_rng(d)
+    shift = jnp.broadcast_to(jnp.asarray(rng.normal(size=d)).reshape((d,) + (1,) * d), (d,) + shape)
     np.testing.assert_allclose(multigrid._apply(shift, occupied, free), 0.0, atol=1e-12)
-    linear = jnp.einsum("ab,bij->aij", jnp.array([[0.1, 0.05], [0.02, -0.07]]), x)
-    np.testing.assert_allclose(multigrid._apply(linear, occupied, free)[:, 1:-1, 1:-1], 0.0, atol=1e-12)
+    linear = jnp.einsum("ab,b...->a...", jnp.asarray(rng.normal(size=(d, d))), x)
+    inner = (slice(None),) + (slice(1, -1),) * d
+    np.testing.assert_allclose(multigrid._apply(linear, occupied, free)[inner], 0.0, atol=1e-12)
+    assert float(jnp.abs(multigrid._apply(linear, occupied, free)).max()) > 0.1  # the free surfaces are loaded
 
 
 def test_spring_network_is_symmetric_with_the_stated_diagonal_and_an_exact_coarsest_solve():
@@ -42,14 +47,22 @@ def test_spring_network_is_symmetric_with_the_stated_diagonal_and_an_exact_coars
     np.testing.assert_allclose(L @ (M @ r), r, atol=1e-10)
 
 
-def test_vcycle_is_symmetric_positive_definite_and_identity_free_on_fixed_components(plate):
-    vcycle = jax.jit(lambda r: multigrid.GridVCycle(plate.bonds, plate.fixed)(r))
+def block_3d():
+    p = gpd.geometry.grid([0.0] * 3, [12.0, 10.0, 9.0], 1.0)
+    bonds = gpd.build_bonds(p, 2.0, path="stencil")
+    return bonds, jnp.zeros(p.x.shape, bool).at[p.x[:, 2] < 1.0].set(True)  # bottom layer held
+
+
+@pytest.mark.parametrize("case", ["plate", "block_3d"])
+def test_vcycle_is_symmetric_positive_definite_and_identity_free_on_fixed_components(plate, case):
+    bonds, fixed = (plate.bonds, plate.fixed) if case == "plate" else block_3d()
+    vcycle = jax.jit(lambda r: multigrid.GridVCycle(bonds, fixed)(r))
     rng = np.random.default_rng(0)
-    a, b = (jnp.asarray(rng.normal(size=plate.fixed.shape)) for _ in range(2))
+    a, b = (jnp.asarray(rng.normal(size=fixed.shape)) for _ in range(2))
     ma, mb = vcycle(a), vcycle(b)
     assert float(jnp.vdot(ma, b)) == pytest.approx(float(jnp.vdot(a, mb)), rel=1e-12)
     assert float(jnp.vdot(ma, a)) > 0 and float(jnp.vdot(mb, b)) > 0
-    assert bool(jnp.all(jnp.where(plate.fixed, ma, 0.0) == 0.0))  # no correction on prescribed components
+    assert bool(jnp.all(jnp.where(fixed, ma, 0.0) == 0.0))  # no correction on prescribed components
 
 
 def test_grid_nodes_match_the_particles_grid_coordinates(plate):
