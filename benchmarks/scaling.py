@@ -10,9 +10,12 @@ Matvec: square grids, bond-based, δ = 3Δx, the stencil path (and the gather pa
 ``--gather-max``), jitted ``jax.linearize`` tangent of f_int, median of repeated calls.
 Exponent: least-squares slope of log t against log N over N >= 1e4 (below that, fixed
 overheads dominate). Plate: ``gpd_jax.solve(scene)`` defaults (bond-based, m = 3, mirror
-clamp, BiCGStab, rtol 1e-8) timed after compilation. Profile: the default plate's solve split
-into setup of the constant bond data, one matvec × the number applied (2 per BiCGStab
-iteration), and the rest (Krylov vector operations, preconditioner, residual checks).
+clamp, BiCGStab, rtol 1e-8) timed after compilation. Profile: the default plate's solve, with
+the default (Jacobi) and the multigrid preconditioner, split into setup of the constant bond
+data, one application of the solve's own operator (``solvers._common.linear_force``: the force
+itself where the bond-based sum unrolls; timed inside a compiled loop) × the number applied (2
+per BiCGStab iteration), one V-cycle × as many (multigrid), the residuals, and the rest (Krylov
+vector operations, loop overhead).
 Writes benchmarks/results/scaling.json and scaling.png.
 """
 
@@ -46,6 +49,23 @@ def matvec_time(scene, repeat):
     return timed(tangent, scene, data, u, repeat=repeat)
 
 
+def per_application(scene, make_map, repeat):
+    """In-loop time of one application of the linear map ``make_map(scene)`` to (N, d) arrays:
+    the difference between 10 and 50 applications in one compiled loop, / 40 (no call
+    overhead, no set-up)."""
+    import equinox as eqx
+    import jax
+    import jax.numpy as jnp
+
+    @eqx.filter_jit
+    def loop(scene, n):
+        apply = make_map(scene)
+        return jax.lax.fori_loop(0, n, lambda _, z: 1e-3 * apply(z), jnp.ones_like(scene.particles.x))
+
+    t10, t50 = (timed(loop, scene, n, repeat=repeat)[1] for n in (10, 50))
+    return (t50 - t10) / 40
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--quick", action="store_true")
@@ -62,7 +82,8 @@ def main():
     import equinox as eqx
 
     import gpd_jax as gpd
-    from gpd_jax.solvers._common import residual_force, stiffness_diagonal
+    from gpd_jax.solvers._common import lifted, linear_force, residual_force, stiffness_diagonal
+    from gpd_jax.solvers.static import multigrid_preconditioner, scaled_operator
 
     sizes = args.sizes or ([1e3, 3e3, 1e4, 3e4, 1e5] if args.quick else [1e3, 3e3, 1e4, 3e4, 1e5, 3e5, 1e6])
     plate_dx = args.plate_dx or ([1e-3, 5e-4] if args.quick else [1e-3, 5e-4, 2.5e-4, 1.25e-4])
@@ -107,23 +128,39 @@ def main():
     # profile of the default plate's static solve
     scene = gpd.scenes.plate_with_hole()
     t_data = timed(eqx.filter_jit(lambda s: (s.material.bond_data(s), stiffness_diagonal(s, s.material.bond_data(s)))),
-                         scene, repeat=args.repeat)[1]
-    _, t_mv = matvec_time(scene, repeat=20)
-    t_res = timed(eqx.filter_jit(lambda s: residual_force(s.prescribed, s, s.material.bond_data(s))), scene,
-                        repeat=args.repeat)[1]
-    first, t_solve = timed(gpd.solve, scene, repeat=3)
-    iters = int(gpd.solve(scene).iterations)
-    n_mv = 2 * iters  # BiCGStab: two operator applications per iteration
-    prof = {"solve_s": t_solve, "compile_s": first - t_solve, "iterations": iters, "matvec_s": t_mv, "matvecs": n_mv,
-                "matvec_total_s": n_mv * t_mv, "bond_data_s": t_data, "residual_evals_s": 2 * t_res,
-                "rest_s": t_solve - n_mv * t_mv - t_data - 2 * t_res}
-    print(f"\nprofile of the default plate static solve ({scene.particles.n} particles, {type(scene.bonds).__name__}):")
-    print(f"  total {t_solve:.3f} s after compilation (compile {first - t_solve:.2f} s), {iters} BiCGStab iterations")
-    for k, label in (("matvec_total_s", f"force tangent (matvec) {n_mv} × {1e3 * t_mv:.3f} ms"),
-                     ("bond_data_s", "constant bond data + Jacobi diagonal (once)"),
-                     ("residual_evals_s", "residual at u_D and at the solution"),
-                     ("rest_s", "Krylov vector operations, scaling, loop overhead")):
-        print(f"  {label:<52} {prof[k]:8.3f} s  {100 * prof[k] / t_solve:5.1f} %")
+                   scene, repeat=args.repeat)[1]
+
+    def operator(s):  # the Jacobi-scaled operator each Krylov iteration applies
+        data = s.material.bond_data(s)
+        f_lin = linear_force(s, data, lifted(s))
+        return scaled_operator(s, data, lambda w: -s.volume[:, None] * f_lin(w))
+
+    t_op = per_application(scene, lambda s: operator(s)[0], args.repeat)
+    t_vc = per_application(scene, lambda s: multigrid_preconditioner(s, operator(s)[1]), args.repeat)
+    data = eqx.filter_jit(scene.material.bond_data)(scene)
+    t_res = timed(eqx.filter_jit(lambda s, d: residual_force(s.prescribed, s, d)), scene, data, repeat=args.repeat)[1]
+    prof = {}
+    for pc in ("jacobi", "multigrid"):
+        solve = lambda s, pc=pc: gpd.solve(s, preconditioner=pc)  # noqa: E731
+        first, t_solve = timed(solve, scene, repeat=3)
+        iters = int(solve(scene).iterations)
+        n_mv = 2 * iters  # BiCGStab: two operator applications (and preconditioner ones) per iteration
+        p = {"solve_s": t_solve, "compile_s": first - t_solve, "iterations": iters, "operator_s": t_op, "operators": n_mv,
+             "operator_total_s": n_mv * t_op, "vcycle_s": t_vc if pc == "multigrid" else 0.0,
+             "vcycle_total_s": n_mv * t_vc if pc == "multigrid" else 0.0, "bond_data_s": t_data, "residual_evals_s": 2 * t_res}
+        p["rest_s"] = t_solve - p["operator_total_s"] - p["vcycle_total_s"] - t_data - 2 * t_res
+        prof[pc] = p
+        print(f"\nprofile of the default plate static solve ({scene.particles.n} particles, {type(scene.bonds).__name__}, "
+              f"preconditioner {pc!r}):")
+        print(f"  total {t_solve:.3f} s after compilation (compile {first - t_solve:.2f} s), {iters} BiCGStab iterations")
+        rows = [("operator_total_s", f"operator (scaled linear_force) {n_mv} × {1e3 * t_op:.3f} ms")]
+        if pc == "multigrid":
+            rows.append(("vcycle_total_s", f"V-cycle {n_mv} × {1e3 * t_vc:.3f} ms"))
+        rows += [("bond_data_s", "constant bond data + Jacobi diagonal (once)"),
+                 ("residual_evals_s", "residual at u_D and at the solution"),
+                 ("rest_s", "Krylov vector operations, scaling, loop overhead")]
+        for k, label in rows:
+            print(f"  {label:<52} {p[k]:8.3f} s  {100 * p[k] / t_solve:5.1f} %")
     out = pathlib.Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps({"matvec": mv, "plate": plate, "fits": fits, "profile": prof, "dtype": np.dtype(dtype).name,

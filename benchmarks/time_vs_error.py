@@ -12,11 +12,11 @@ particles; "static-multigrid" the same solve with the grid multigrid V-cycle.
 
 Every gpd-jax case runs in its own process (clean compile cache, its own peak memory, float32 or
 float64 for the whole process) through :func:`gpd_jax.study.run_plate`: wall time of the solve
-after compilation, compile time (first call minus second), peak resident memory of the process,
+after compilation (static: the fastest of ``REPEAT`` calls), compile time (first call minus second), peak resident memory of the process,
 Krylov iterations / relaxation steps, and the relative L2 error of u against the converged P2
 reference at the plate's particles. The FEM points use the same error measure at the particles
 of the Δx = 0.5 mm plate, against the same reference; their time is mesh + assembly + sparse
-direct solve. Static solves run to rtol 1e-8 (float64) or 1e-5 (float32, near its floor);
+direct solve (the fastest of ``REPEAT`` runs). Static solves run to rtol 1e-8 (float64) or 1e-5 (float32, near its floor);
 relaxation to 1e-6 (float64) or 1e-5 (float32); float32 static solves use GMRES (BiCGStab breaks
 down in float32 on this non-symmetric, mirror-clamped system). ``--max-seconds`` skips relaxation cases whose
 estimated time is larger. Writes benchmarks/results/time_vs_error.json and time_vs_error.png
@@ -38,13 +38,15 @@ import numpy as np
 RESULTS = pathlib.Path(__file__).parent / "results"
 RTOL = {("static", "float64"): 1e-8, ("static", "float32"): 1e-5, ("relaxation", "float64"): 1e-6, ("relaxation", "float32"): 1e-5}
 METHODS = ("static", "static-multigrid", "relaxation")
+#: static solves and FEM points are timed this many times, the fastest kept
+REPEAT = 5
 
 
 def worker(dx, m, label, dtype):
     import jax
 
     jax.config.update("jax_enable_x64", dtype == "float64")
-    from gpd_jax import study
+    from gpd_jax import solve, study
 
     method = label.split("-")[0]
     rtol = RTOL[(method, dtype)]
@@ -57,6 +59,11 @@ def worker(dx, m, label, dtype):
         opts["max_steps"] = 400_000
     res = study.run_plate(dx=dx, m=m, model="bond", method=method, solver_options=opts)
     q = res.quantities
+    if method == "static":  # the fastest of REPEAT compiled solves (this machine's timings vary by ±30 %)
+        for _ in range(REPEAT - 1):
+            t0 = time.perf_counter()
+            jax.block_until_ready(solve(res.scene, method, **opts))
+            q["time_solve_s"] = min(q["time_solve_s"], time.perf_counter() - t0)
     out = {k: q[k] for k in ("particles", "bonds", "iterations", "residual", "converged", "error_l2", "error_l2_interior",
                               "time_setup_s", "time_compile_s", "time_solve_s")}
     out.update(dx=dx, m=m, method=label, dtype=dtype, rtol=rtol, bond_path=type(res.scene.bonds).__name__,
@@ -87,18 +94,21 @@ def fem_curve(element, levels, dx_points=5e-4):
     el = ElementVector(ElementTriP1() if element == "P1" else ElementTriP2())
     rows = []
     for n in levels:
-        t0 = time.perf_counter()
-        mesh = fem.holed_square_mesh(ref.side, ref.radius, n)
-        basis = Basis(mesh, el)
-        K = linear_elasticity(*fem._lame(ref.E, ref.nu, ref.plane)).assemble(basis)
+        times = []
+        for _ in range(REPEAT):  # the fastest of REPEAT runs, as for gpd-jax's static solves
+            t0 = time.perf_counter()
+            mesh = fem.holed_square_mesh(ref.side, ref.radius, n)
+            basis = Basis(mesh, el)
+            K = linear_elasticity(*fem._lame(ref.E, ref.nu, ref.plane)).assemble(basis)
 
-        @LinearForm
-        def traction(v, w):
-            return ref.sigma0 * v[1]
+            @LinearForm
+            def traction(v, w):
+                return ref.sigma0 * v[1]
 
-        f = traction.assemble(FacetBasis(mesh, el, facets="top"))
-        u = solve(*condense(K, f, D=basis.get_dofs("bottom")), solver=fem._spd_solver)
-        t = time.perf_counter() - t0
+            f = traction.assemble(FacetBasis(mesh, el, facets="top"))
+            u = solve(*condense(K, f, D=basis.get_dofs("bottom")), solver=fem._spd_solver)
+            times.append(time.perf_counter() - t0)
+        t = min(times)
         sol = fem.FEMSolution(mesh, basis, u, ref.E, ref.nu, ref.plane, ref.thickness, ref.sigma0, ref.side, ref.radius)
         err = float(np.linalg.norm(sol.displacement_at(pts) - u_ref) / np.linalg.norm(u_ref))
         rows.append({"element": element, "n": n, "dofs": int(basis.N), "time_solve_s": t, "error_l2": err})

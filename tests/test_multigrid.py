@@ -60,7 +60,7 @@ def test_vcycle_is_symmetric_positive_definite_and_identity_free_on_fixed_compon
     rng = np.random.default_rng(0)
     a, b = (jnp.asarray(rng.normal(size=fixed.shape)) for _ in range(2))
     ma, mb = vcycle(a), vcycle(b)
-    assert float(jnp.vdot(ma, b)) == pytest.approx(float(jnp.vdot(a, mb)), rel=1e-12)
+    assert float(jnp.vdot(ma, b)) == pytest.approx(float(jnp.vdot(a, mb)), rel=1e-5)  # the V-cycle runs in float32
     assert float(jnp.vdot(ma, a)) > 0 and float(jnp.vdot(mb, b)) > 0
     assert bool(jnp.all(jnp.where(fixed, ma, 0.0) == 0.0))  # no correction on prescribed components
 

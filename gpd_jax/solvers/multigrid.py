@@ -11,7 +11,8 @@ and on which components are prescribed, never on material parameters, so it is t
 ``jax.grad`` or ``jax.vmap`` over E, ν or the horizon, and compiles into the solve (CPU or GPU).
 
 Grid fields are stored component first, (d, n_1, ..., n_d): each sweep is then one fused pass
-over contiguous planes (XLA:CPU vectorises a trailing axis of length d poorly).
+over contiguous planes (XLA:CPU vectorises a trailing axis of length d poorly). The V-cycle
+runs in float32 in float64 solves too.
 """
 
 from __future__ import annotations
@@ -34,7 +35,9 @@ COARSEST = 64
 def _springs(d: int):
     """Every spring offset o (both signs), its unit vector and its weight."""
     offsets = [o for o in itertools.product((-1, 0, 1), repeat=d) if 0 < sum(map(abs, o)) <= 2]
-    return [(o, np.asarray(o, float) / np.linalg.norm(o), 1.0 if sum(map(abs, o)) == 1 else 0.5) for o in offsets]
+    # Python floats (weakly typed): a float32 field stays float32
+    return [(o, tuple(float(a) for a in np.asarray(o) / np.linalg.norm(o)), 1.0 if sum(map(abs, o)) == 1 else 0.5)
+            for o in offsets]
 
 
 def _halo(a, d):
@@ -130,9 +133,13 @@ class GridVCycle:
         return self.diagonals[0].reshape(self.d, -1)[:, self.node].T
 
     def __call__(self, r):
+        # in float32 whatever r's dtype: a preconditioner only approximates the inverse, and the
+        # Krylov method measures the true residual (float64 plate solves: same iteration counts,
+        # 25-35 % faster at 0.5 mm; ad hoc)
         size = int(np.prod(self.shape))
-        grid = jnp.zeros((self.d, size), r.dtype).at[:, self.node].set(r.T).reshape((self.d,) + self.shape)
-        return self._cycle(grid, 0).reshape(self.d, -1)[:, self.node].T
+        r32 = r.astype(jnp.float32).T
+        grid = jnp.zeros((self.d, size), jnp.float32).at[:, self.node].set(r32).reshape((self.d,) + self.shape)
+        return self._cycle(grid, 0).reshape(self.d, -1)[:, self.node].T.astype(r.dtype)
 
     def _smooth(self, x, r, level):
         occupied, free = self.levels[level]

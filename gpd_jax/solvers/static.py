@@ -22,8 +22,6 @@ def _inner_solver(krylov: str, rtol, atol, max_steps, restart: int):
     tol = dict(rtol=rtol, atol=atol, norm=lx.internal.two_norm, max_steps=max_steps)
     if krylov == "cg":
         return lx.CG(**tol)
-    if krylov == "bicgstab":
-        return lx.BiCGStab(**tol)
     return lx.GMRES(**tol, restart=restart, stagnation_iters=restart)
 
 
@@ -31,9 +29,11 @@ def _bicgstab(mv, b, *, rtol, atol, max_steps, precondition=lambda z: z):
     """BiCGStab (van der Vorst 1992; the iteration of ``lineax.BiCGStab``) for A y = b, stopping
     when ||r / (atol + rtol |b|)||₂ <= 1 for its recursive residual r, after ``max_steps``
     iterations, or at a breakdown (ρ, ω or rᵀv exactly zero, or a non-finite iterate). Used for
-    float32: lineax 0.1.1 then declares a breakdown whenever ρ, α or ω is below 1e-16 (negative
-    values included, which are legitimate), which stopped float32 BiCGStab after ~20 iterations
-    on the plate. ``precondition`` (M ≈ A⁻¹) preconditions it from the right; r stays the true
+    every dtype instead of ``lineax.BiCGStab``: in float32 lineax 0.1.1 declares a breakdown
+    whenever ρ, α or ω is below 1e-16 (negative values included, which are legitimate), which
+    stopped float32 BiCGStab after ~20 iterations on the plate; in float64 this loop's fewer
+    vector operations per iteration made the default plate's solve ~20 % faster (0.27 against
+    0.35 s with Jacobi, 68 against 76 ms with the multigrid; ad hoc) and its compile ~0.8 s shorter. ``precondition`` (M ≈ A⁻¹) preconditions it from the right; r stays the true
     residual. Returns (y, iterations, whether the criterion holds)."""
     scale = atol + rtol * jnp.abs(b)
     dot = jnp.vdot
@@ -68,9 +68,10 @@ def _bicgstab(mv, b, *, rtol, atol, max_steps, precondition=lambda z: z):
 
 
 def krylov_solve(matvec, b, *, krylov: str, rtol: float, max_steps: int, restart: int = 100, preconditioner=None):
-    """x with matvec(x) = b by a lineax Krylov method with iterative refinement, differentiable
-    by the implicit function theorem (``lax.custom_linear_solve``: tangents and cotangents cost
-    one more solve each, by the same method).
+    """x with matvec(x) = b by a Krylov method (lineax's CG or GMRES, or :func:`_bicgstab`) with
+    iterative refinement, differentiable by the implicit function theorem
+    (``lax.custom_linear_solve``: tangents and cotangents cost one more solve each, by the same
+    method).
 
     Every solve — the primal one and those of its derivatives — is measured against its own
     right-hand side: ||r / (rtol (||b||/√n + |b|))||₂ <= 1 for the *true* residual r = b − A x
@@ -120,7 +121,6 @@ def krylov_solve(matvec, b, *, krylov: str, rtol: float, max_steps: int, restart
     eps = float(jnp.finfo(b.dtype).eps)
     floor = 1000.0 * eps if eps > 1e-10 else 0.0  # float64: rtol as asked, the unrefined solve's
     far = (1000.0 * eps) ** 0.5  # ||r|| / ||b|| above this is too early for the precision floor
-    own_bicgstab = krylov == "bicgstab" and b.dtype == jnp.float32
     # a first pass that cannot reach its tolerance (float32 floor) must not spend all max_steps
     first_cap = max_steps if floor == 0 else min(max_steps, max(int(4 * n**0.5), 100))
 
@@ -151,12 +151,12 @@ def krylov_solve(matvec, b, *, krylov: str, rtol: float, max_steps: int, restart
             rhs_k = jnp.where(first, bh, r / rn)
             tol = jnp.maximum(rtol / rn, floor).astype(bh.dtype)
             cap = jnp.where(passes == 0, first_cap, jnp.minimum(max_steps - steps, jnp.maximum(2 * steps, 50)))
-            solver = _inner_solver(krylov, tol, jnp.maximum(tol / n**0.5, floor), cap, restart)
-            if own_bicgstab:
-                y, its, success = _bicgstab(mv, rhs_k, rtol=tol, atol=jnp.maximum(tol / n**0.5, floor), max_steps=cap,
+            atol = jnp.maximum(tol / n**0.5, floor)
+            if krylov == "bicgstab":
+                y, its, success = _bicgstab(mv, rhs_k, rtol=tol, atol=atol, max_steps=cap,
                                             precondition=preconditioner or (lambda z: z))
             else:
-                sol = lx.linear_solve(op, rhs_k, solver, options=options, throw=False)
+                sol = lx.linear_solve(op, rhs_k, _inner_solver(krylov, tol, atol, cap, restart), options=options, throw=False)
                 y, its, success = sol.value, sol.stats["num_steps"], sol.result == lx.RESULTS.successful
             x_new = x + y * (gain * rn)
             r_new, rn_new, crit_new = measure(x_new)
