@@ -26,7 +26,7 @@ import numpy as np
 from ..stencil import GridStencil
 
 #: Jacobi sweeps before and after each coarse correction, and their damping
-SWEEPS, DAMPING = 3, 0.6
+SWEEPS, DAMPING = 4, 0.6
 #: coarsening stops at the first level with at most this many components (d × nodes), which is
 #: solved exactly (a dense pseudo-inverse of its network, built once per solve)
 COARSEST = 64
