@@ -125,8 +125,9 @@ class GridVCycle:
         self.levels = [(occupied, free)]
         while d * self.levels[-1][0].size > COARSEST:
             self.levels.append(_coarsen(*self.levels[-1]))
-        self.diagonals = [_diagonal(*level) for level in self.levels[:-1]]
-        self.coarsest = _dense_inverse(*self.levels[-1])
+        # stored in the V-cycle's float32 once, not cast on every call
+        self.diagonals = [_diagonal(*level).astype(jnp.float32) for level in self.levels[:-1]]
+        self.coarsest = _dense_inverse(*self.levels[-1]).astype(jnp.float32)
 
     def diagonal(self):
         """diag L on the particles (N, d): to scale M against the operator it preconditions."""
@@ -143,7 +144,7 @@ class GridVCycle:
 
     def _smooth(self, x, r, level):
         occupied, free = self.levels[level]
-        diag = self.diagonals[level].astype(r.dtype)
+        diag = self.diagonals[level]
 
         def sweep(_, x):  # damped Jacobi
             return x + DAMPING * jnp.where(free, r - _apply(x, occupied, free), 0.0) / diag
@@ -154,7 +155,7 @@ class GridVCycle:
         occupied, free = self.levels[level]
         r = jnp.where(free, r, 0.0)
         if level == len(self.levels) - 1:
-            return (self.coarsest.astype(r.dtype) @ r.ravel()).reshape(r.shape)
+            return (self.coarsest @ r.ravel()).reshape(r.shape)
         x = self._smooth(jnp.zeros_like(r), r, level)
         residual = jnp.where(free, r - _apply(x, occupied, free), 0.0)
         coarse = self._cycle(_aggregate(residual, self.d, jnp.sum), level + 1)  # forces add up over the aggregate
