@@ -178,8 +178,8 @@ class GridStencil(Bonds):
         def body(k, acc):
             return acc + jnp.where(_expand(self.mask[k], g.ndim - 1), g[k], zero)
 
-        total = jax.lax.fori_loop(0, len(self.offsets), body, jnp.zeros(g.shape[1:], g.dtype), unroll=UNROLL)
-        return jnp.take(total, self.cell, axis=0)
+        return self._at_particles(
+            lambda g: jax.lax.fori_loop(0, len(self.offsets), body, jnp.zeros(g.shape[1:], g.dtype), unroll=UNROLL), g)
 
     def pair_sum(self, fn, points, bond_data=()):
         padded = jax.tree.map(self._padded, points)
@@ -196,8 +196,8 @@ class GridStencil(Bonds):
             return acc + term(k, lambda p: jax.lax.dynamic_slice_in_dim(p, steps[k], n, 0))
 
         shape = jax.eval_shape(lambda: term(0, lambda p: p[:n]))
-        total = jax.lax.fori_loop(0, len(self.offsets), body, jnp.zeros(shape.shape, shape.dtype), unroll=UNROLL)
-        return jnp.take(total, self.cell, axis=0)
+        return self._at_particles(
+            lambda: jax.lax.fori_loop(0, len(self.offsets), body, jnp.zeros(shape.shape, shape.dtype), unroll=UNROLL))
 
     def projection_sum(self, u, v, c):
         # Where :attr:`unrolls`: one static slice per slot in a Python loop, which XLA fuses into
@@ -210,19 +210,36 @@ class GridStencil(Bonds):
         if not self.unrolls:
             return super().projection_sum(u, v, c)
         d = u.shape[-1]
-        plane = [self._padded(u[:, a]) for a in range(d)]
-        volume, occupied = self._padded(v), self.particle_of_node < self.n
-        centre = [self._at(p, 0) for p in plane]
         c = jnp.broadcast_to(c, (len(self.offsets),) + jnp.shape(c)[1:])
-        total = [jnp.zeros(self.nodes, u.dtype) for _ in range(d)]
-        for k, (offset, step) in enumerate(zip(self.offsets, self.steps)):
-            axes = [a for a in range(d) if offset[a]]
-            xi = self.xi[k, 0]
-            stretch = sum(xi[a] * (self._at(plane[a], step) - centre[a]) for a in axes)
-            t = jnp.where(self._at(occupied, step), stretch * c[k] * self._at(volume, step), 0.0)
-            for a in axes:
-                total[a] = total[a] + t * xi[a]
-        return jnp.take(jnp.stack(total, -1), self.cell, axis=0)
+
+        def total(u, v, c):
+            plane = [self._padded(u[:, a]) for a in range(d)]
+            volume, occupied = self._padded(v), self.particle_of_node < self.n
+            centre = [self._at(p, 0) for p in plane]
+            total = [jnp.zeros(self.nodes, u.dtype) for _ in range(d)]
+            for k, (offset, step) in enumerate(zip(self.offsets, self.steps)):
+                axes = [a for a in range(d) if offset[a]]
+                xi = self.xi[k, 0]
+                stretch = sum(xi[a] * (self._at(plane[a], step) - centre[a]) for a in axes)
+                t = jnp.where(self._at(occupied, step), stretch * c[k] * self._at(volume, step), 0.0)
+                for a in axes:
+                    total[a] = total[a] + t * xi[a]
+            return jnp.stack(total)
+
+        return self._at_particles(total, u, v, c, node_axis=-1)
+
+    def _at_particles(self, total, *args, node_axis=0):
+        """``total(*args)``, a node field (G, ...) — or node-last planes (..., G) when
+        ``node_axis=-1`` — read back at the particles' nodes, (N, ...).
+
+        ``total`` runs as the branch of a ``lax.cond`` on a traced, always-true predicate: a
+        fusion barrier. Without it XLA:CPU fuses the whole bond loop into the final gather (and
+        the (d, G) planes into an interleaved (G, d) stack) and evaluates it particle by
+        particle, unvectorised: the unrolled bond-based f(u) ran 2.5x slower at N = 1e5.
+        (``lax.optimization_barrier`` is removed before fusion on CPU and does not help.)"""
+        proto = jax.eval_shape(total, *args)
+        out = jax.lax.cond(self.particle_of_node[0] >= 0, total, lambda *a: jnp.zeros(proto.shape, proto.dtype), *args)
+        return jnp.moveaxis(jnp.take(out, self.cell, axis=node_axis), node_axis, 0)
 
     @property
     def steps(self) -> tuple[int, ...]:

@@ -147,3 +147,23 @@ def test_unrolled_bond_sum_and_direct_operator_match_the_rolled_and_gather_paths
     assert rel(generic, rolled[0]) < 1e-12
     us = eqx.filter_jit(gpd.solvers.static.solve_static.__wrapped__)(st, rtol=1e-12).u
     assert rel(us, gpd.solve(ga, rtol=1e-12).u) < 1e-9
+
+
+@pytest.mark.parametrize("unrolled", [False, True])
+def test_stencil_sums_under_vmap_and_grad_match_the_gather_path(plates, monkeypatch, unrolled):
+    """The stencil's bond loop runs as a lax.cond branch (a fusion barrier, GridStencil._at_particles):
+    batched displacements and reverse-mode derivatives through it give the gather's values."""
+    monkeypatch.setattr(stencil, "STATIC_MIN_NODES", 0 if unrolled else 10**9)
+    for model in ("bond", "lps"):
+        st, ga = plates[model, "stencil"], plates[model, "gather"]
+        assert st.bonds.unrolls == unrolled
+        us = jnp.stack([random_u(st, s) for s in range(3)])
+
+        def batched(scene):
+            return jax.jit(jax.vmap(lambda u: gpd.internal_force(u, scene)))(us)
+
+        def gradient(scene):
+            return jax.jit(jax.grad(lambda u: jnp.sum(gpd.internal_force(u, scene) ** 2)))(us[0])
+
+        assert rel(batched(st), batched(ga)) < 1e-12
+        assert rel(gradient(st), gradient(ga)) < 1e-12
