@@ -10,7 +10,7 @@ Matvec: square grids, bond-based, δ = 3Δx, the stencil path (and the gather pa
 ``--gather-max``), jitted ``jax.linearize`` tangent of f_int, median of repeated calls.
 Exponent: least-squares slope of log t against log N over N >= 1e4 (below that, fixed
 overheads dominate). Plate: ``gpd_jax.solve(scene)`` defaults (bond-based, m = 3, mirror
-clamp, BiCGStab, rtol 1e-8) timed after compilation. Profile: the default plate's solve, with
+clamp, BiCGStab, rtol 1e-8) with each preconditioner, timed after compilation. Profile: the default plate's solve, with
 the default (Jacobi) and the multigrid preconditioner, split into setup of the constant bond
 data, one application of the solve's own operator (``solvers._common.linear_force``: the force
 itself where the bond-based sum unrolls; timed inside a compiled loop) × the number applied (2
@@ -29,6 +29,7 @@ import numpy as np
 from _timing import timed
 
 RESULTS = pathlib.Path(__file__).parent / "results"
+PRECONDITIONERS = ("jacobi", "multigrid")
 
 
 
@@ -109,21 +110,24 @@ def main():
             fits[path] = float(np.polyfit(np.log([r["n"] for r in sel]), np.log([r["matvec_s"] for r in sel]), 1)[0])
             print(f"time per matvec ∝ N^{fits[path]:.3f} ({path}, N >= 1e4)")
 
-    print(f"\n{'dx mm':>6} {'N':>7} {'iters':>6} {'solve s':>8} {'compile s':>9} {'s/iter':>8} {'residual':>9}")
+    print(f"\n{'dx mm':>6} {'N':>7} {'precond':>9} {'iters':>6} {'solve s':>8} {'compile s':>9} {'s/iter':>8} {'residual':>9}")
     plate = []
     for dx in plate_dx:
         scene = gpd.scenes.plate_with_hole(dx, 3.0)
-        solve = lambda s: gpd.solve(s)
-        first, t = timed(solve, scene, repeat=3 if dx >= 5e-4 else 1)
-        sol = solve(scene)
-        row = {"dx": dx, "n": int(scene.particles.n), "iterations": int(sol.iterations), "solve_s": t, "compile_s": first - t,
-                   "residual": float(sol.residual), "bond_path": type(scene.bonds).__name__}
-        plate.append(row)
-        print(f"{dx * 1e3:>6.3f} {row['n']:>7} {row['iterations']:>6} {t:>8.3f} {first - t:>9.2f} {t / row['iterations']:>8.5f} "
-              f"{row['residual']:>9.1e}", flush=True)
-    if len(plate) >= 2:
-        fits["iterations"] = float(np.polyfit(np.log([r["n"] for r in plate]), np.log([r["iterations"] for r in plate]), 1)[0])
-        print(f"static iterations ∝ N^{fits['iterations']:.3f}")
+        for pc in PRECONDITIONERS:
+            solve = lambda s, pc=pc: gpd.solve(s, preconditioner=pc)  # noqa: E731
+            first, t = timed(solve, scene, repeat=3 if dx >= 5e-4 else 1)
+            sol = solve(scene)
+            row = {"dx": dx, "n": int(scene.particles.n), "preconditioner": pc, "iterations": int(sol.iterations), "solve_s": t,
+                   "compile_s": first - t, "residual": float(sol.residual), "bond_path": type(scene.bonds).__name__}
+            plate.append(row)
+            print(f"{dx * 1e3:>6.3f} {row['n']:>7} {pc:>9} {row['iterations']:>6} {t:>8.3f} {first - t:>9.2f} "
+                  f"{t / row['iterations']:>8.5f} {row['residual']:>9.1e}", flush=True)
+    for pc in PRECONDITIONERS:
+        sel = [r for r in plate if r["preconditioner"] == pc]
+        if len(sel) >= 2:
+            fits[f"iterations_{pc}"] = float(np.polyfit(np.log([r["n"] for r in sel]), np.log([r["iterations"] for r in sel]), 1)[0])
+            print(f"static iterations ∝ N^{fits[f'iterations_{pc}']:.3f} ({pc})")
 
     # profile of the default plate's static solve
     scene = gpd.scenes.plate_with_hole()
@@ -145,14 +149,16 @@ def main():
         first, t_solve = timed(solve, scene, repeat=3)
         iters = int(solve(scene).iterations)
         n_mv = 2 * iters  # BiCGStab: two operator applications (and preconditioner ones) per iteration
-        p = {"solve_s": t_solve, "compile_s": first - t_solve, "iterations": iters, "operator_s": t_op, "operators": n_mv,
+        # the plate study above may have compiled this solve already: take its compile time
+        compiled = [r["compile_s"] for r in plate if r["n"] == scene.particles.n and r["preconditioner"] == pc]
+        p = {"solve_s": t_solve, "compile_s": compiled[0] if compiled else first - t_solve, "iterations": iters, "operator_s": t_op, "operators": n_mv,
              "operator_total_s": n_mv * t_op, "vcycle_s": t_vc if pc == "multigrid" else 0.0,
              "vcycle_total_s": n_mv * t_vc if pc == "multigrid" else 0.0, "bond_data_s": t_data, "residual_evals_s": 2 * t_res}
         p["rest_s"] = t_solve - p["operator_total_s"] - p["vcycle_total_s"] - t_data - 2 * t_res
         prof[pc] = p
         print(f"\nprofile of the default plate static solve ({scene.particles.n} particles, {type(scene.bonds).__name__}, "
               f"preconditioner {pc!r}):")
-        print(f"  total {t_solve:.3f} s after compilation (compile {first - t_solve:.2f} s), {iters} BiCGStab iterations")
+        print(f"  total {t_solve:.3f} s after compilation (compile {p['compile_s']:.2f} s), {iters} BiCGStab iterations")
         rows = [("operator_total_s", f"operator (scaled linear_force) {n_mv} × {1e3 * t_op:.3f} ms")]
         if pc == "multigrid":
             rows.append(("vcycle_total_s", f"V-cycle {n_mv} × {1e3 * t_vc:.3f} ms"))
@@ -185,8 +191,12 @@ def plot(mv, plate, fits, path):
     a.set_xlabel("particles N")
     a.set_ylabel("time per matvec [s]")
     a.legend()
+    for pc in PRECONDITIONERS:
+        sel = [r for r in plate if r["preconditioner"] == pc]
+        if sel:
+            b.loglog([r["n"] for r in sel], [r["iterations"] for r in sel], "s-",
+                     label=f"{pc} (slope {fits.get(f'iterations_{pc}', float('nan')):.2f})")
     if plate:
-        b.loglog([r["n"] for r in plate], [r["iterations"] for r in plate], "s-", label=f"slope {fits.get('iterations', float('nan')):.2f}")
         b.set_xlabel("plate particles N")
         b.set_ylabel("BiCGStab iterations (rtol 1e-8)")
         b.legend()
