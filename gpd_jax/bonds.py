@@ -85,7 +85,9 @@ class Bonds(eqx.Module):
     def projection_sum(self, u: Array, v: Array, c: Array) -> Array:
         """Σ_j c_ij v_j (ξ ⊗ ξ)(u_j − u_i), (N, d): the linear bond-based force sum (Eq. 84 with
         c_ij = c ω g / |ξ|³), for displacements u (N, d), a point weight v (N,) (the volume) and a
-        bond coefficient c. Implementations may specialise it (the gather and the stencil do)."""
+        bond coefficient c that is symmetric, c_ij = c_ji (the pairwise force's balance of
+        momentum; the grid stencil reads it once per pair). Implementations may specialise it
+        (the gather and the stencil do)."""
 
         def bond(pi, pj, c, xi, r):
             (ui, _), (uj, vj) = pi, pj

@@ -41,6 +41,11 @@ STATIC_SLOTS = 64
 #: ... and the fewest grid nodes (below, the faster compile matters more than the run)
 STATIC_MIN_NODES = 5000
 
+#: the fewest grid nodes for which :meth:`GridStencil.projection_sum` runs the half stencil
+#: (three times the bond terms to compile; it pays where the (K, G) coefficients stream from
+#: memory: 2-D N = 1e6 ran 38-50 -> 18-22 ms, 1e5 and the default plate no faster; ad hoc)
+HALF_MIN_NODES = 200_000
+
 #: the smallest fraction of occupied grid nodes for which ``path="auto"`` takes the stencil
 MIN_FILL = 0.25
 
@@ -205,28 +210,55 @@ class GridStencil(Bonds):
         # copies to compile), on component planes (G,) rather than (G, d) points (XLA:CPU
         # vectorises a minor axis of length d poorly), skipping the zero components of each
         # offset. Missing neighbours are masked by the occupancy of the far node, a shifted read
-        # like the points' (a where on the (K, G) mask is one more stream per bond, ~3x slower
-        # there); an unoccupied centre node is dropped by the final take.
+        # like the points'; an unoccupied centre node is dropped by the final take.
+        # Half stencil (where :attr:`halves`): c is symmetric (c_ij = c_ji), so away from the
+        # first and last ``max(steps)`` nodes each pair ±o_k reads one coefficient array, c_k
+        # at n for the bond n -> n + o_k and c_k at n − o_k for the bond n -> n − o_k: the
+        # (K, G) stream of coefficients halves.
         if not self.unrolls:
             return super().projection_sum(u, v, c)
-        d = u.shape[-1]
+        d, nodes, reach = u.shape[-1], self.nodes, max(self.steps)
         c = jnp.broadcast_to(c, (len(self.offsets),) + jnp.shape(c)[1:])
 
         def total(u, v, c):
             plane = [self._padded(u[:, a]) for a in range(d)]
             volume, occupied = self._padded(v), self.particle_of_node < self.n
-            centre = [self._at(p, 0) for p in plane]
-            total = [jnp.zeros(self.nodes, u.dtype) for _ in range(d)]
-            for k, (offset, step) in enumerate(zip(self.offsets, self.steps)):
-                axes = [a for a in range(d) if offset[a]]
-                xi = self.xi[k, 0]
-                stretch = sum(xi[a] * (self._at(plane[a], step) - centre[a]) for a in axes)
-                t = jnp.where(self._at(occupied, step), stretch * c[k] * self._at(volume, step), 0.0)
-                for a in axes:
-                    total[a] = total[a] + t * xi[a]
-            return jnp.stack(total)
+
+            def segment(lo, hi, half):  # the force on nodes lo <= n < hi, component planes
+                at = lambda p, step: p[self._base + step + lo : self._base + step + hi]  # noqa: E731
+                coef = lambda k, step: c[k] if c.shape[1] == 1 else c[k, lo - step : hi - step]  # noqa: E731
+                centre = [at(p, 0) for p in plane]
+                force = [jnp.zeros(hi - lo, u.dtype) for _ in range(d)]
+                for k in self.half_slots if half else range(len(self.offsets)):
+                    step, xi = self.steps[k], self.xi[k, 0]
+                    axes = [a for a in range(d) if self.offsets[k][a]]
+                    ahead = sum(xi[a] * (at(plane[a], step) - centre[a]) for a in axes)
+                    t = jnp.where(at(occupied, step), ahead * coef(k, 0) * at(volume, step), 0.0)
+                    if half:
+                        behind = sum(xi[a] * (centre[a] - at(plane[a], -step)) for a in axes)
+                        t = t - jnp.where(at(occupied, -step), behind * coef(k, step) * at(volume, -step), 0.0)
+                    for a in axes:
+                        force[a] = force[a] + t * xi[a]
+                return jnp.stack(force)
+
+            if not self.halves:
+                return segment(0, nodes, False)
+            # the first max(steps) nodes have no c_k at n − o_k: every slot there, and at the
+            # last as many too (the two-segment split ran 2x slower on XLA:CPU, ad hoc)
+            return jnp.concatenate(
+                [segment(0, reach, False), segment(reach, nodes - reach, True), segment(nodes - reach, nodes, False)], axis=1)
 
         return self._at_particles(total, u, v, c, node_axis=-1)
+
+    @property
+    def halves(self) -> bool:
+        """Whether :meth:`projection_sum` runs the half stencil (from ``HALF_MIN_NODES`` nodes)."""
+        return self.nodes >= max(HALF_MIN_NODES, 4 * max(self.steps))
+
+    @property
+    def half_slots(self) -> tuple[int, ...]:
+        """Slots of the lexicographically positive offsets (flat step > 0): one of each ±o_k."""
+        return tuple(k for k, step in enumerate(self.steps) if step > 0)
 
     def _at_particles(self, total, *args, node_axis=0):
         """``total(*args)``, a node field (G, ...) — or node-last planes (..., G) when

@@ -128,24 +128,27 @@ def test_static_solves_match_the_gather_path(plates):
     assert rel(us, ug) < 1e-9
 
 
-def test_unrolled_bond_sum_and_direct_operator_match_the_rolled_and_gather_paths(plates, monkeypatch):
+@pytest.mark.parametrize("half", [False, True])
+def test_unrolled_bond_sum_and_direct_operator_match_the_rolled_and_gather_paths(plates, monkeypatch, half):
     """The unrolled stencil (occupancy masking, and the force itself as the static solve's
-    operator; normally from STATIC_MIN_NODES nodes on), the gather's component-wise
-    projection_sum (with and without stored ξ components) and the generic pair_sum give the same
-    bond-based force, tangent, Jacobi diagonal and static solve."""
+    operator; normally from STATIC_MIN_NODES nodes on), with and without the half stencil
+    (normally from HALF_MIN_NODES nodes on), the gather's component-wise projection_sum (with
+    and without stored ξ components) and the generic pair_sum give the same bond-based force,
+    tangent, Jacobi diagonal and static solve."""
     st, ga = plates["bond", "stencil"], plates["bond", "gather"]
     u, w = random_u(st), random_u(st, 1)
-    fresh = lambda: eqx.filter_jit(force_tangent_diagonal.__wrapped__)  # noqa: E731  (a new trace)
+    fresh = lambda: eqx.filter_jit(lambda *a: force_tangent_diagonal.__wrapped__(*a))  # noqa: E731  (a new trace)
     rolled = fresh()(st, u, w)
     no_components = eqx.tree_at(lambda s: s.bonds.xi_components, ga, None, is_leaf=lambda x: x is None)
     generic = gpd.bonds.Bonds.projection_sum(ga.bonds, u, ga.volume, ga.material.bond_data(ga))
     monkeypatch.setattr(stencil, "STATIC_MIN_NODES", 0)
-    assert st.bonds.unrolls and not ga.bonds.unrolls
+    monkeypatch.setattr(stencil, "HALF_MIN_NODES", 0 if half else 10**9)
+    assert st.bonds.unrolls and not ga.bonds.unrolls and st.bonds.halves == half
     for other in (fresh()(st, u, w), force_tangent_diagonal(ga, u, w), force_tangent_diagonal(no_components, u, w)):
         for a, b in zip(other, rolled):
             assert rel(a, b) < 1e-12
     assert rel(generic, rolled[0]) < 1e-12
-    us = eqx.filter_jit(gpd.solvers.static.solve_static.__wrapped__)(st, rtol=1e-12).u
+    us = eqx.filter_jit(lambda s: gpd.solvers.static.solve_static.__wrapped__(s, rtol=1e-12))(st).u  # a new trace
     assert rel(us, gpd.solve(ga, rtol=1e-12).u) < 1e-9
 
 
@@ -167,3 +170,17 @@ def test_stencil_sums_under_vmap_and_grad_match_the_gather_path(plates, monkeypa
 
         assert rel(batched(st), batched(ga)) < 1e-12
         assert rel(gradient(st), gradient(ga)) < 1e-12
+
+
+@pytest.mark.parametrize("calibration", gpd.materials.CALIBRATIONS)
+@pytest.mark.parametrize("surface_correction", [None, "energy"])
+def test_bond_coefficients_are_symmetric(plates, calibration, surface_correction):
+    """c_ij = c_ji for every bond-based coefficient (Bonds.projection_sum's contract; the
+    stencil's half stencil reads each pair's coefficient once), on a holed plate."""
+    for path in ("stencil", "gather"):
+        scene = plates["bond", path]
+        material = gpd.BondBased(E=2e11, plane="plane_stress", calibration=calibration, surface_correction=surface_correction)
+        scene = eqx.tree_at(lambda s: s.material, scene, material)
+        k = material.bond_data(scene)
+        k = jnp.broadcast_to(k, scene.bonds.mask.shape)
+        np.testing.assert_allclose(scene.bonds.reverse(k), jnp.where(scene.bonds.mask, k, 0.0), rtol=1e-12, atol=0)
