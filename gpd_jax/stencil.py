@@ -36,14 +36,15 @@ PATHS = ("auto", "stencil", "gather")
 UNROLL = 4
 
 #: the most bond slots :meth:`GridStencil.projection_sum` unrolls into static slices
-#: (2-D horizons up to m ≈ 4.4; 3-D's K = 122 at m = 3 would compile 122 copies of ``fn``)
+#: (2-D horizons up to m ≈ 4.4; 3-D's K = 122 at m = 3 would compile 122 copies of the bond
+#: term, and ran slower unrolled: 108 against 76-89 ms at N = 1e5, ad hoc)
 STATIC_SLOTS = 64
 #: ... and the fewest grid nodes (below, the faster compile matters more than the run)
 STATIC_MIN_NODES = 5000
 
 #: the fewest grid nodes for which :meth:`GridStencil.projection_sum` runs the half stencil
 #: (three times the bond terms to compile; it pays where the (K, G) coefficients stream from
-#: memory: 2-D N = 1e6 ran 38-50 -> 18-22 ms, 1e5 and the default plate no faster; ad hoc)
+#: memory: 2-D N = 1e6 ran 46-80 -> 29-35 ms, 1e5 and the default plate no faster; ad hoc)
 HALF_MIN_NODES = 200_000
 
 #: the smallest fraction of occupied grid nodes for which ``path="auto"`` takes the stencil
