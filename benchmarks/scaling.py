@@ -144,14 +144,16 @@ def main():
     data = eqx.filter_jit(scene.material.bond_data)(scene)
     t_res = timed(eqx.filter_jit(lambda s, d: residual_force(s.prescribed, s, d)), scene, data, repeat=args.repeat)[1]
     prof = {}
-    for pc in ("jacobi", "multigrid"):
-        solve = lambda s, pc=pc: gpd.solve(s, preconditioner=pc)  # noqa: E731
-        first, t_solve = timed(solve, scene, repeat=3)
-        iters = int(solve(scene).iterations)
+    for pc in PRECONDITIONERS:
+        # the plate study above has timed this solve when its Δx list holds the default plate's
+        row = next((r for r in plate if r["n"] == scene.particles.n and r["preconditioner"] == pc), None)
+        if row is None:
+            solve = lambda s, pc=pc: gpd.solve(s, preconditioner=pc)  # noqa: E731
+            first, t = timed(solve, scene, repeat=3)
+            row = {"solve_s": t, "compile_s": first - t, "iterations": int(solve(scene).iterations)}
+        t_solve, iters = row["solve_s"], row["iterations"]
         n_mv = 2 * iters  # BiCGStab: two operator applications (and preconditioner ones) per iteration
-        # the plate study above may have compiled this solve already: take its compile time
-        compiled = [r["compile_s"] for r in plate if r["n"] == scene.particles.n and r["preconditioner"] == pc]
-        p = {"solve_s": t_solve, "compile_s": compiled[0] if compiled else first - t_solve, "iterations": iters, "operator_s": t_op, "operators": n_mv,
+        p = {"solve_s": t_solve, "compile_s": row["compile_s"], "iterations": iters, "operator_s": t_op, "operators": n_mv,
              "operator_total_s": n_mv * t_op, "vcycle_s": t_vc if pc == "multigrid" else 0.0,
              "vcycle_total_s": n_mv * t_vc if pc == "multigrid" else 0.0, "bond_data_s": t_data, "residual_evals_s": 2 * t_res}
         p["rest_s"] = t_solve - p["operator_total_s"] - p["vcycle_total_s"] - t_data - 2 * t_res

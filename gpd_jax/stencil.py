@@ -130,9 +130,10 @@ class GridStencil(Bonds):
         """Point function (N, ...) on the flat padded grid (G_p, ...); 0 on unoccupied nodes."""
         return jnp.take(f, self.particle_of_node, axis=0, mode="fill", fill_value=0)
 
-    def _at(self, padded, step):
+    def _at(self, padded, step, lo=0, hi=None):
+        """``padded`` read at node n + step for the nodes lo <= n < hi (default all)."""
         start = self._base + step
-        return padded[start : start + self.nodes]
+        return padded[start + lo : start + (self.nodes if hi is None else hi)]
 
     def here(self, f):
         return self._at(self._padded(f), 0)[None]
@@ -226,7 +227,7 @@ class GridStencil(Bonds):
             volume, occupied = self._padded(v), self.particle_of_node < self.n
 
             def segment(lo, hi, half):  # the force on nodes lo <= n < hi, component planes
-                at = lambda p, step: p[self._base + step + lo : self._base + step + hi]  # noqa: E731
+                at = lambda p, step: self._at(p, step, lo, hi)  # noqa: E731
                 coef = lambda k, step: c[k] if c.shape[1] == 1 else c[k, lo - step : hi - step]  # noqa: E731
                 centre = [at(p, 0) for p in plane]
                 force = [jnp.zeros(hi - lo, u.dtype) for _ in range(d)]
