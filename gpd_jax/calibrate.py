@@ -110,6 +110,29 @@ def batched_misfit(scene: Scene, target, values: dict, *, mask=None, rtol: float
     return _batched_misfit(scene, batch, target, weight, rtol)
 
 
+def _optimiser(optimiser: str, learning_rate: float):
+    return optax.lbfgs() if optimiser == "lbfgs" else optax.adam(learning_rate)
+
+
+@eqx.filter_jit
+def _step(z, state, scene, target, weight, *, params, bounds, optimiser, learning_rate, rtol):
+    """One compiled optimiser step of :func:`calibrate`. L-BFGS's zoom line search calls the
+    loss inside a while_loop, which would otherwise be traced and compiled again at every step;
+    at module level (the options static) a second fit of the same scene reuses the program."""
+    opt = _optimiser(optimiser, learning_rate)
+
+    def fun(z):
+        return _misfit(scene, {n: _to_bounded(z[n], *b) for n, b in zip(params, bounds)}, target, weight, rtol)
+
+    if optimiser == "lbfgs":
+        value, g = optax.value_and_grad_from_state(fun)(z, state=state)
+        updates, state = opt.update(g, state, z, value=value, grad=g, value_fn=fun)
+    else:
+        value, g = jax.value_and_grad(fun)(z)
+        updates, state = opt.update(g, state, z)
+    return optax.apply_updates(z, updates), state, value, optax.tree.norm(g)
+
+
 def calibrate(scene: Scene, target, params=("E", "nu"), *, start: dict | None = None, mask=None,
               optimiser: str = "lbfgs", steps: int = 100, learning_rate: float = 0.05, gtol: float = 1e-10,
               ftol: float = 1e-6, rtol: float = 1e-10) -> CalibrationResult:
@@ -137,27 +160,12 @@ def calibrate(scene: Scene, target, params=("E", "nu"), *, start: dict | None = 
             raise ValueError(f"start[{n!r}] must lie strictly inside ({low:g}, {high:g}) (its {kind} transform), got {float(start[n]):g}")
     z0 = {n: _to_unbounded(jnp.asarray(start[n], float), *bounds[n]) for n in params}
 
-    opt = optax.lbfgs() if optimiser == "lbfgs" else optax.adam(learning_rate)
-
-    @eqx.filter_jit
-    def step(z, state, scene, target, weight):
-        # one compiled optimiser step: L-BFGS's zoom line search calls the loss inside a
-        # while_loop, which would otherwise be traced and compiled again at every step
-        def fun(z):
-            return _misfit(scene, {n: _to_bounded(z[n], *bounds[n]) for n in params}, target, weight, rtol)
-
-        if optimiser == "lbfgs":
-            value, g = optax.value_and_grad_from_state(fun)(z, state=state)
-            updates, state = opt.update(g, state, z, value=value, grad=g, value_fn=fun)
-        else:
-            value, g = jax.value_and_grad(fun)(z)
-            updates, state = opt.update(g, state, z)
-        return optax.apply_updates(z, updates), state, value, optax.tree.norm(g)
-
-    z, state = z0, opt.init(z0)
+    options = dict(params=tuple(params), bounds=tuple(bounds[n] for n in params), optimiser=optimiser,
+                   learning_rate=float(learning_rate), rtol=float(rtol))
+    z, state = z0, _optimiser(optimiser, float(learning_rate)).init(z0)
     history, grads, stopped = [], [], "steps"
     for _ in range(steps):
-        z_new, state, value, gn = step(z, state, scene, target, weight)
+        z_new, state, value, gn = _step(z, state, scene, target, weight, **options)
         history.append(float(value))
         grads.append(float(gn))
         if not all(np.isfinite([value, gn, *(float(v) for v in jax.tree.leaves(z_new))])):

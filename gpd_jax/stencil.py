@@ -35,6 +35,10 @@ PATHS = ("auto", "stencil", "gather")
 #: bond slots per step of the stencil's loops over slots (compile time against loop overhead)
 UNROLL = 4
 
+#: bond slots per step of :meth:`GridStencil.projection_sum`'s loop where it does not unroll
+#: (3-D, K = 178, N = 1e5: 8 ran 83-107 ms, 4 120 ms, 16 114 ms; ad hoc)
+ROLLED_UNROLL = 8
+
 #: the most bond slots :meth:`GridStencil.projection_sum` unrolls into static slices
 #: (2-D horizons up to m ≈ 4.4; 3-D's K = 122 at m = 3 would compile 122 copies of the bond
 #: term, and ran slower unrolled: 108 against 76-89 ms at N = 1e5, ad hoc)
@@ -217,10 +221,10 @@ class GridStencil(Bonds):
         # first and last ``max(steps)`` nodes each pair ±o_k reads one coefficient array, c_k
         # at n for the bond n -> n + o_k and c_k at n − o_k for the bond n -> n − o_k: the
         # (K, G) stream of coefficients halves.
-        if not self.unrolls:
-            return super().projection_sum(u, v, c)
-        d, nodes, reach = u.shape[-1], self.nodes, max(self.steps)
         c = jnp.broadcast_to(c, (len(self.offsets),) + jnp.shape(c)[1:])
+        if not self.unrolls:
+            return self._at_particles(lambda *a: self._rolled_projection(*a), u, v, c, node_axis=-1)  # a bound method would be hashed
+        d, nodes, reach = u.shape[-1], self.nodes, max(self.steps)
 
         def total(u, v, c):
             plane = [self._padded(u[:, a]) for a in range(d)]
@@ -251,6 +255,25 @@ class GridStencil(Bonds):
                 [segment(0, reach, False), segment(reach, nodes - reach, True), segment(nodes - reach, nodes, False)], axis=1)
 
         return self._at_particles(total, u, v, c, node_axis=-1)
+
+    def _rolled_projection(self, u, v, c):
+        """The node field of :meth:`projection_sum` as a loop over the slots (dynamic slices),
+        on component planes like the unrolled path: (d, G). The generic pair_sum on (G, d)
+        points ran 2-2.6x slower (3-D, K = 178, N = 1e5: 218-223 against 83-107 ms, ad hoc)."""
+        d, n = u.shape[-1], self.nodes
+        plane = [self._padded(u[:, a]) for a in range(d)]
+        volume, occupied = self._padded(v), self.particle_of_node < self.n
+        centre = [self._at(p, 0) for p in plane]
+        steps = jnp.asarray(self.steps, jnp.int32) + self._base
+        xi = self.xi[:, 0]
+
+        def body(k, force):
+            at = lambda p: jax.lax.dynamic_slice_in_dim(p, steps[k], n, 0)  # noqa: E731
+            t = jnp.where(at(occupied), sum(xi[k, a] * (at(plane[a]) - centre[a]) for a in range(d)) * c[k] * at(volume), 0.0)
+            return tuple(f + t * xi[k, a] for a, f in enumerate(force))
+
+        force = jax.lax.fori_loop(0, len(self.offsets), body, (jnp.zeros(n, u.dtype),) * d, unroll=ROLLED_UNROLL)
+        return jnp.stack(force)
 
     @property
     def halves(self) -> bool:

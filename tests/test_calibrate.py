@@ -70,6 +70,17 @@ def test_horizon_fit_agrees_with_the_batched_misfit_curve(lps_scene):
     assert best.loss[-1] <= curve.min()
 
 
+def test_a_second_fit_reuses_the_compiled_step(lps_scene):
+    # the optimiser step is compiled once per scene structure and options, not once per fit
+    from gpd_jax.calibrate import _step
+
+    target = gpd.solve(lps_scene, "static", rtol=1e-12).u
+    calibrate(lps_scene, target, ("E", "nu"), start={"E": 120e9, "nu": 0.2}, steps=1)
+    before = _step._cached._cache_size()
+    r = calibrate(lps_scene, 1.01 * target, ("E", "nu"), start={"E": 180e9, "nu": 0.25}, steps=2)
+    assert _step._cached._cache_size() == before and r.steps == 2
+
+
 def test_cli_calibrates_lps_to_the_fem_field(tmp_path):
     # target: the converged FEM field (E = 200 GPa, ν = 0.3) at Δx = 1.25 mm, where the LPS
     # displacement differs from FEM by about 1 % (0.77 % at 1 mm): E and ν come back within that

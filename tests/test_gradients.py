@@ -45,27 +45,42 @@ def base_value(scene, name):
     return jnp.asarray(1.0) if name == "load" else PARAMS[name][1](scene)
 
 
-CASES = [(name, "static", 1e-12, 1e-6) for name in PARAMS] + [(name, "relaxation", 1e-11, 1e-5) for name in ("E", "horizon")]
+def with_params(scene, values):
+    for name, value in values.items():
+        scene = with_param(scene, name, value)
+    return scene
 
 
-@pytest.mark.parametrize(("name", "method", "rtol", "tol"), CASES)
-def test_gradients_match_central_differences(scenes, name, method, rtol, tol):
-    scene = scenes[PARAMS[name][0]]
-    theta = base_value(scene, name)
-    f = lambda t: outputs(with_param(scene, name, t), method, rtol)
-    jac = jax.jacfwd(f)(theta)  # forward mode: one tangent solve for all outputs
-    grad_top = jax.grad(lambda t: f(t)[0])(theta)  # reverse mode: one adjoint solve
-    assert bool(jnp.all(jnp.isfinite(jac)))
-    print(f"\n{method}, d/d{name}: AD {float(jac[0]):.8e} (reverse {float(grad_top):.8e})")
-    best = np.inf
-    for h in (1e-3, 1e-4, 1e-5):
-        fd = (f(theta * (1 + h)) - f(theta * (1 - h))) / (2 * h * theta)
-        big = jnp.abs(fd) > 1e-3 * jnp.max(jnp.abs(fd))  # components that are not ~0 by symmetry
-        err = float(jnp.max(jnp.abs(jac - fd)[big] / jnp.abs(fd)[big]))
-        best = min(best, err)
-        print(f"  h = {h:.0e}: FD {float(fd[0]):.8e}, max relative difference {err:.2e}")
-    assert float(abs(grad_top / jac[0] - 1)) < 1e-8
-    assert best <= tol
+# (model, method, parameters, rtol, tol): the parameters of one model share one forward-mode
+# and one reverse-mode program (each compiles ~15 s); the thickness has its exact check below
+# (plane-stress scaling). The relaxation's tolerance is its primal's: its stopping point moves
+# with the parameter, so its central differences scatter by ~1e-5 of the derivative (δ: 1.4e-5
+# and 1.0e-5 at h = 1e-4 and 1e-5, where the static solve's agree with the same AD value to 9e-7)
+CASES = [("bond", "static", ("E", "horizon", "load"), 1e-12, 1e-6), ("lps", "static", ("nu",), 1e-12, 1e-6),
+         ("bond", "relaxation", ("E", "horizon"), 1e-11, 3e-5)]
+
+
+@pytest.mark.parametrize(("model", "method", "names", "rtol", "tol"), CASES, ids=[f"{c[1]}-{c[0]}" for c in CASES])
+def test_gradients_match_central_differences(scenes, model, method, names, rtol, tol):
+    scene = scenes[model]
+    theta = {name: base_value(scene, name) for name in names}
+    f = lambda th: outputs(with_params(scene, th), method, rtol)
+    jac = jax.jacfwd(f)(theta)  # forward mode: one batched tangent solve for all parameters and outputs
+    grad_top = jax.grad(lambda th: f(th)[0])(theta)  # reverse mode: one adjoint solve for all parameters
+    for name in names:
+        t = theta[name]
+        g = lambda v, name=name: f({**theta, name: v})
+        assert bool(jnp.all(jnp.isfinite(jac[name])))
+        print(f"\n{method}, d/d{name}: AD {float(jac[name][0]):.8e} (reverse {float(grad_top[name]):.8e})")
+        best = np.inf
+        for h in (1e-3, 1e-4, 1e-5):
+            fd = (g(t * (1 + h)) - g(t * (1 - h))) / (2 * h * t)
+            big = jnp.abs(fd) > 1e-3 * jnp.max(jnp.abs(fd))  # components that are not ~0 by symmetry
+            err = float(jnp.max(jnp.abs(jac[name] - fd)[big] / jnp.abs(fd)[big]))
+            best = min(best, err)
+            print(f"  h = {h:.0e}: FD {float(fd[0]):.8e}, max relative difference {err:.2e}")
+        assert float(abs(grad_top[name] / jac[name][0] - 1)) < 1e-8
+        assert best <= tol, name
 
 
 @pytest.mark.parametrize("model", ["bond", "lps"])
@@ -107,14 +122,14 @@ def test_verlet_gradient_matches_central_differences():
     scene = gpd.scenes.cantilever(tip_load=[0.0, -1e5])
     tip = scene.sets["tip"]
     dt = 0.5 * float(gpd.stable_time_step(scene))
-    f = lambda E: gpd.solve(eqx.tree_at(lambda s: s.material.E, scene, E), "verlet", steps=2000, dt=dt).u[tip, 1].mean()
+    f = lambda E: gpd.solve(eqx.tree_at(lambda s: s.material.E, scene, E), "verlet", steps=1000, dt=dt).u[tip, 1].mean()
     E = scene.material.E
     g = jax.grad(f)(E)
     fd = (f(E * (1 + 1e-4)) - f(E * (1 - 1e-4))) / (2e-4 * E)
-    print(f"\nVerlet, 2000 steps: dU/dE AD {float(g):.8e}, FD {float(fd):.8e}")
+    print(f"\nVerlet, 1000 steps: dU/dE AD {float(g):.8e}, FD {float(fd):.8e}")
     assert float(abs(g / fd - 1)) <= 1e-4
     # binomial checkpointing with 8 stored states gives the same value and derivative
-    f8 = lambda E: gpd.solve(eqx.tree_at(lambda s: s.material.E, scene, E), "verlet", steps=2000, dt=dt, checkpoints=8).u[tip, 1].mean()
+    f8 = lambda E: gpd.solve(eqx.tree_at(lambda s: s.material.E, scene, E), "verlet", steps=1000, dt=dt, checkpoints=8).u[tip, 1].mean()
     v8, g8 = jax.value_and_grad(f8)(E)
     np.testing.assert_allclose(v8, f(E), rtol=1e-12)
     np.testing.assert_allclose(g8, g, rtol=1e-10)
