@@ -40,7 +40,7 @@ UNROLL = 4
 ROLLED_UNROLL = 8
 
 #: the most bond slots :meth:`GridStencil.projection_sum` unrolls into static slices
-#: (2-D horizons up to m ≈ 4.4; 3-D's K = 122 at m = 3 would compile 122 copies of the bond
+#: (2-D horizons up to m ≈ 4.4; 3-D's K = 178 at m = 3 would compile 178 copies of the bond
 #: term, and ran slower unrolled: 108 against 76-89 ms at N = 1e5, ad hoc)
 STATIC_SLOTS = 64
 #: ... and the fewest grid nodes (below, the faster compile matters more than the run)
