@@ -227,8 +227,7 @@ class GridStencil(Bonds):
         d, nodes, reach = u.shape[-1], self.nodes, max(self.steps)
 
         def total(u, v, c):
-            plane = [self._padded(u[:, a]) for a in range(d)]
-            volume, occupied = self._padded(v), self.particle_of_node < self.n
+            plane, volume, occupied = self._planes(u, v)
 
             def segment(lo, hi, half):  # the force on nodes lo <= n < hi, component planes
                 at = lambda p, step: self._at(p, step, lo, hi)  # noqa: E731
@@ -256,13 +255,17 @@ class GridStencil(Bonds):
 
         return self._at_particles(total, u, v, c, node_axis=-1)
 
+    def _planes(self, u, v):
+        """The padded component planes of u, the padded weight v and the occupancy of
+        projection_sum's two loops."""
+        return [self._padded(u[:, a]) for a in range(u.shape[-1])], self._padded(v), self.particle_of_node < self.n
+
     def _rolled_projection(self, u, v, c):
         """The node field of :meth:`projection_sum` as a loop over the slots (dynamic slices),
         on component planes like the unrolled path: (d, G). The generic pair_sum on (G, d)
         points ran 2-2.6x slower (3-D, K = 178, N = 1e5: 218-223 against 83-107 ms, ad hoc)."""
         d, n = u.shape[-1], self.nodes
-        plane = [self._padded(u[:, a]) for a in range(d)]
-        volume, occupied = self._padded(v), self.particle_of_node < self.n
+        plane, volume, occupied = self._planes(u, v)
         centre = [self._at(p, 0) for p in plane]
         steps = jnp.asarray(self.steps, jnp.int32) + self._base
         xi = self.xi[:, 0]
