@@ -5,13 +5,15 @@ and a SciPy sparse baseline, with achieved GFLOP/s and GB/s beside the machine's
     python benchmarks/throughput.py --quick               # 2-D 1e4, 1e5 and 3-D 1e5
     python benchmarks/throughput.py --sizes 1e4 1e5 --sizes3d 1e5 --float32
 
-Every size: a square (cube) grid of N particles, δ = 3Δx (K = 28 bonds in 2-D, 122 in 3-D),
-bond-based (BondBased, linear) and LPS (StateBased) internal force f(u) for a random u, jitted,
-median of several calls after compilation. The SciPy baseline is the linearised bond-based
-operator assembled once as a CSR matrix (2N × 2N or 3N × 3N) and multiplied with u: one bond is
-one d × d block. Bond rate = directed bonds / time. Flops and bytes per bond are counted from
-the code (see FLOPS/BYTES below): the minimum traffic of each formulation in float64 with point
-functions cached, so the GB/s are lower bounds. Peak: a NumPy matmul (flops) and a large array
+Every size: a square (cube) grid of N particles, δ = 3Δx (K = 36 bond slots in 2-D, 178 in
+3-D: radius δ + Δx/2), bond-based (BondBased, linear) and LPS (StateBased) internal force f(u)
+for a random u, jitted, median of several calls after compilation; the paths of one size and
+model take turns call by call (``time_interleaved``), so each ratio to SciPy is measured under
+the same machine load. The SciPy baseline is the linearised bond-based operator assembled once
+as a CSR matrix (2N × 2N or 3N × 3N) and multiplied with u: one bond is one d × d block. Bond
+rate = directed bonds / time. Flops and bytes per bond are counted from the code (see
+FLOPS/BYTES below): the minimum traffic of each formulation in float64 with point functions
+cached, so the GB/s are lower bounds. Peak: a NumPy matmul (flops) and a large array
 copy (bandwidth). Writes benchmarks/results/throughput.json and throughput.png.
 """
 
@@ -25,7 +27,6 @@ import platform
 import time
 
 import numpy as np
-from _timing import timed
 
 RESULTS = pathlib.Path(__file__).parent / "results"
 
@@ -95,7 +96,9 @@ def make_scene(n, dim, model, path, dtype):
     return gpd.Scene(p, gpd.build_bonds(p, 3.0 * h, path=path), material, 3.0 * h)
 
 
-def run_case(n, dim, model, path, dtype, repeat):
+def prepare_case(n, dim, model, path, dtype):
+    """(row, call): the case's description, set-up and first-call (compile) time, and a function
+    that runs one evaluation of f(u) to completion."""
     import equinox as eqx
     import jax
 
@@ -111,16 +114,26 @@ def run_case(n, dim, model, path, dtype, repeat):
     if path == "scipy":
         A = scipy_operator(scene, data)
         un = np.asarray(u).ravel()
-        A @ un
-        t = float(np.median([_timeit(lambda: A @ un) for _ in range(repeat)]))
         f_ref = np.asarray(force(u, scene, data)).ravel()
         row["check_rel"] = float(np.max(np.abs(A @ un - f_ref)) / np.max(np.abs(f_ref)))
-        row.update(compile_s=0.0, time_s=t)
-    else:
-        c, t = timed(force, u, scene, data, repeat=repeat)
-        row.update(compile_s=c, time_s=t)
-    row["bond_rate"] = row["bonds"] / row["time_s"]
-    return row
+        row["compile_s"] = 0.0
+        return row, lambda: A @ un
+    t0 = time.perf_counter()
+    jax.block_until_ready(force(u, scene, data))
+    row["compile_s"] = time.perf_counter() - t0
+    return row, lambda: jax.block_until_ready(force(u, scene, data))
+
+
+def time_interleaved(calls, repeat):
+    """Median time [s] of each call, the calls taking turns (call 1, 2, ..., 1, 2, ...), so that
+    a change of the machine's load during the run affects their ratios as little as possible."""
+    for call in calls:
+        call()  # warm
+    times = [[] for _ in calls]
+    for _ in range(repeat):
+        for t, call in zip(times, calls):
+            t.append(_timeit(call))
+    return [float(np.median(t)) for t in times]
 
 
 def main():
@@ -129,7 +142,7 @@ def main():
     ap.add_argument("--sizes3d", type=float, nargs="*", default=None, help="3-D particle counts")
     ap.add_argument("--float32", action="store_true")
     ap.add_argument("--quick", action="store_true", help="2-D 1e4, 1e5 and 3-D 1e5")
-    ap.add_argument("--repeat", type=int, default=5)
+    ap.add_argument("--repeat", type=int, default=9)
     ap.add_argument("--no-gather-above", type=float, default=2e7, help="skip the gather and SciPy paths above this many bonds")
     ap.add_argument("--out", default=str(RESULTS / "throughput.json"))
     args = ap.parse_args()
@@ -150,13 +163,13 @@ def main():
     for dim, ns in ((2, sizes), (3, sizes3d)):
         for n in ns:
             for model in ("bond", "lps"):
-                for path in ("stencil", "gather", "scipy"):
-                    if path == "scipy" and model != "bond":
-                        continue
-                    k_est = 28 if dim == 2 else 122
-                    if path != "stencil" and n * k_est > args.no_gather_above:
-                        continue
-                    row = run_case(int(n), dim, model, path, dtype, args.repeat)
+                paths = [p for p in ("stencil", "gather", "scipy") if not (p == "scipy" and model != "bond")
+                         and not (p != "stencil" and n * (36 if dim == 2 else 178) > args.no_gather_above)]
+                cases = [prepare_case(int(n), dim, model, path, dtype) for path in paths]
+                for (row, _), t in zip(cases, time_interleaved([call for _, call in cases], args.repeat)):
+                    row["time_s"] = t
+                    row["bond_rate"] = row["bonds"] / t
+                    path = row["path"]
                     fl = FLOPS[("scipy" if path == "scipy" else model, dim)]
                     row["gflops"] = row["bond_rate"] * fl / 1e9
                     row["gbs"] = row["bond_rate"] * bytes_per_bond(path, model, dim, itemsize) / 1e9
