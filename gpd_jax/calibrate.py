@@ -10,7 +10,7 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-from ._checks import choice
+from ._checks import choice, positive_int
 from .scene import Scene
 from .solvers.static import solve_static
 
@@ -83,7 +83,7 @@ def misfit(scene: Scene, target, values: dict, *, mask=None, rtol: float = 1e-10
     """The calibration loss Σ_mask |u(θ) − target|² / Σ_mask |target|² of the static solution
     u(θ) of ``scene`` with the parameters ``values`` (name -> value, SI units) substituted.
     Differentiable, and batched by ``jax.vmap`` over the values (one compiled solve for a
-    whole batch of horizons, say)."""
+    whole batch of horizons, say; :func:`batched_misfit` runs a batch)."""
     for name in values:
         choice("values", name, tuple(PARAMETERS))
     target, weight = _weight(scene, target, mask)
@@ -91,23 +91,33 @@ def misfit(scene: Scene, target, values: dict, *, mask=None, rtol: float = 1e-10
 
 
 @eqx.filter_jit
-def _batched_misfit(scene, values, target, weight, rtol):
-    return jax.vmap(lambda v: _misfit(scene, v, target, weight, rtol))(values)
+def _batched_misfit(scene, values, target, weight, rtol, batch_size):
+    one = lambda v: _misfit(scene, v, target, weight, rtol)  # noqa: E731
+    if batch_size is None:
+        return jax.vmap(one)(values)
+    return jax.lax.map(one, values, batch_size=None if batch_size == 1 else batch_size)
 
 
-def batched_misfit(scene: Scene, target, values: dict, *, mask=None, rtol: float = 1e-10):
+def batched_misfit(scene: Scene, target, values: dict, *, mask=None, rtol: float = 1e-10, batch_size: int | None = 1):
     """:func:`misfit` for a batch of parameter values (name -> array of B values; scalars are
-    shared by the whole batch) in one compiled, ``jax.vmap``-ed solve: returns (B,) misfits.
-    The neighbour list is the scene's; no bond is rebuilt."""
+    shared by the whole batch) in one compiled call: returns (B,) misfits. The neighbour list
+    is the scene's; no bond is rebuilt.
+
+    ``batch_size`` values share one ``jax.vmap``-ed solve (``jax.lax.map``'s ``batch_size``),
+    whose Krylov loop runs until its slowest member converges. The default, 1, solves the
+    values one after another inside the compiled loop, each to its own convergence: on the CPU
+    the fastest (21 horizons of the LPS plate at Δx = 1.25 mm, 109-276 iterations each: 6.6 s
+    against 18.9 s vmapped). ``None`` vmaps the whole batch at once (a GPU may prefer it)."""
     for name in values:
         choice("values", name, tuple(PARAMETERS))
+    positive_int("batch_size", batch_size, allow_none=True)
     target, weight = _weight(scene, target, mask)
     sizes = {jnp.size(v) for v in values.values() if jnp.ndim(v) == 1}
     if len(sizes) != 1 or any(jnp.ndim(v) > 1 for v in values.values()):
         raise ValueError(f"values must hold 1-D arrays of one common length (and scalars); got shapes {[jnp.shape(v) for v in values.values()]}")
     (b,) = sizes
     batch = {n: jnp.broadcast_to(jnp.asarray(v, float), (b,)) for n, v in values.items()}
-    return _batched_misfit(scene, batch, target, weight, rtol)
+    return _batched_misfit(scene, batch, target, weight, rtol, batch_size)
 
 
 def _optimiser(optimiser: str, learning_rate: float):

@@ -70,6 +70,20 @@ def test_horizon_fit_agrees_with_the_batched_misfit_curve(lps_scene):
     assert best.loss[-1] <= curve.min()
 
 
+def test_batch_sizes_give_the_same_misfits():
+    # one after another (the default), in vmapped chunks of 2 (with a remainder) and all vmapped at
+    # once: the same curve, each solve to its own tolerance (a small bond-based plate: cheap to compile)
+    scene = gpd.scenes.plate_with_hole(dx=2.5e-3, bonds="gather", clamp="rigid")
+    target = gpd.solve(scene, "static", rtol=1e-12).u
+    horizons = jnp.linspace(2.0, 3.0, 5) * scene.particles.spacing
+    curves = [np.asarray(batched_misfit(scene, target, {"horizon": horizons}, batch_size=b)) for b in (1, 2, None)]
+    np.testing.assert_allclose(curves[1], curves[0], rtol=1e-8, atol=1e-14)
+    np.testing.assert_allclose(curves[2], curves[0], rtol=1e-8, atol=1e-14)
+    assert curves[0][-1] < 1e-12 < curves[0][0]  # the true horizon 3Δx is the last one
+    with pytest.raises(ValueError, match="batch_size must be a positive integer"):
+        batched_misfit(scene, target, {"horizon": horizons}, batch_size=0)
+
+
 def test_a_second_fit_reuses_the_compiled_step(lps_scene):
     # the optimiser step is compiled once per scene structure and options, not once per fit
     from gpd_jax.calibrate import _step
