@@ -120,6 +120,12 @@ def batched_misfit(scene: Scene, target, values: dict, *, mask=None, rtol: float
     return _batched_misfit(scene, batch, target, weight, rtol, batch_size)
 
 
+def _strong(x):
+    """``x`` as an array of its own dtype without the weak type (see :func:`calibrate`)."""
+    x = jnp.asarray(x)
+    return jnp.asarray(x, dtype=x.dtype)
+
+
 def _optimiser(optimiser: str, learning_rate: float):
     return optax.lbfgs() if optimiser == "lbfgs" else optax.adam(learning_rate)
 
@@ -172,7 +178,9 @@ def calibrate(scene: Scene, target, params=("E", "nu"), *, start: dict | None = 
 
     options = dict(params=tuple(params), bounds=tuple(bounds[n] for n in params), optimiser=optimiser,
                    learning_rate=float(learning_rate), rtol=float(rtol))
-    z, state = z0, _optimiser(optimiser, float(learning_rate)).init(z0)
+    # strongly typed, like the states _step returns: optax's initial state holds weakly typed
+    # scalars, and a first step on them would compile the step a second time (~23 s, ad hoc)
+    z, state = jax.tree.map(_strong, (z0, _optimiser(optimiser, float(learning_rate)).init(z0)))
     history, grads, stopped = [], [], "steps"
     for _ in range(steps):
         z_new, state, value, gn = _step(z, state, scene, target, weight, **options)

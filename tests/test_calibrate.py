@@ -84,15 +84,19 @@ def test_batch_sizes_give_the_same_misfits():
         batched_misfit(scene, target, {"horizon": horizons}, batch_size=0)
 
 
-def test_a_second_fit_reuses_the_compiled_step(lps_scene):
-    # the optimiser step is compiled once per scene structure and options, not once per fit
+def test_a_fit_compiles_its_step_once():
+    # the optimiser step is compiled once per scene structure and options: not again at the
+    # second step (optax's initial state holds weakly typed scalars, the returned state does not)
+    # nor for a second fit (a scene no other test here fits, so the cache starts without it)
     from gpd_jax.calibrate import _step
 
-    target = gpd.solve(lps_scene, "static", rtol=1e-12).u
-    calibrate(lps_scene, target, ("E", "nu"), start={"E": 120e9, "nu": 0.2}, steps=1)
+    scene = gpd.scenes.plate_with_hole(dx=2.5e-3, bonds="gather", clamp="rigid")
+    target = gpd.solve(scene, "static", rtol=1e-12).u
     before = _step._cached._cache_size()
-    r = calibrate(lps_scene, 1.01 * target, ("E", "nu"), start={"E": 180e9, "nu": 0.25}, steps=2)
-    assert _step._cached._cache_size() == before and r.steps == 2
+    calibrate(scene, target, ("E",), start={"E": 150e9}, steps=1)
+    assert _step._cached._cache_size() == before + 1
+    r = calibrate(scene, 1.01 * target, ("E",), start={"E": 120e9}, steps=3, gtol=0.0, ftol=0.0)
+    assert _step._cached._cache_size() == before + 1 and r.steps >= 2
 
 
 def test_cli_calibrates_lps_to_the_fem_field(tmp_path):
