@@ -93,10 +93,11 @@ def solve_verlet(scene: Scene, dt, steps: int, *, u0=None, v0=None, rho0=None, r
         return (state, a, bad, where_bad), out
 
     a0, _ = accel(u)
-    carry = (State(u, v, rho), a0, jnp.asarray(-1), jnp.asarray(-1))
+    numbers = jnp.arange(1, steps + 1)
+    none = jnp.asarray(-1, numbers.dtype)  # strongly typed, as the carry the step returns (one trace of it)
+    carry = (State(u, v, rho), a0, none, none)
     chunk = max(1, int(np.ceil(np.sqrt(steps)))) if checkpoint_every is None else int(checkpoint_every)
     n_chunks, rest = divmod(steps, chunk)
-    numbers = jnp.arange(1, steps + 1)
 
     def scan_chunk(c, ns):
         c, out = jax.lax.scan(step, c, ns)
