@@ -5,8 +5,8 @@ and a SciPy sparse baseline, with achieved GFLOP/s and GB/s beside the machine's
     python benchmarks/throughput.py --quick               # 2-D 1e4, 1e5 and 3-D 1e5
     python benchmarks/throughput.py --sizes 1e4 1e5 --sizes3d 1e5 --float32
 
-Every size: a square (cube) grid of N particles, δ = 3Δx (K = 36 bond slots in 2-D, 178 in
-3-D: radius δ + Δx/2), bond-based (BondBased, linear) and LPS (StateBased) internal force f(u)
+Every size: a square (cube) grid of N particles, δ = 3Δx (K = ``SLOTS``: 36 bond slots in 2-D,
+178 in 3-D), bond-based (BondBased, linear) and LPS (StateBased) internal force f(u)
 for a random u, jitted, median of several calls after compilation; the paths of one size and
 model take turns call by call (``time_interleaved``), so each ratio to SciPy is measured under
 the same machine load. The SciPy baseline is the linearised bond-based operator assembled once
@@ -20,6 +20,7 @@ copy (bandwidth). Writes benchmarks/results/throughput.json and throughput.png.
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import os
 import pathlib
@@ -85,6 +86,11 @@ def scipy_operator(scene, k):
     return sp.coo_matrix((blocks.ravel(), (ra.ravel(), cb.ravel())), shape=(n * d, n * d)).tocsr()
 
 
+#: bond slots per particle at δ = 3Δx (radius δ + Δx/2), to skip a case before building it
+SLOTS = {2: 36, 3: 178}
+
+
+@functools.lru_cache(maxsize=1)  # the SciPy case reuses the gather case's scene just built
 def make_scene(n, dim, model, path, dtype):
     import gpd_jax as gpd
 
@@ -164,7 +170,7 @@ def main():
         for n in ns:
             for model in ("bond", "lps"):
                 paths = [p for p in ("stencil", "gather", "scipy") if not (p == "scipy" and model != "bond")
-                         and not (p != "stencil" and n * (36 if dim == 2 else 178) > args.no_gather_above)]
+                         and not (p != "stencil" and n * SLOTS[dim] > args.no_gather_above)]
                 cases = [prepare_case(int(n), dim, model, path, dtype) for path in paths]
                 for (row, _), t in zip(cases, time_interleaved([call for _, call in cases], args.repeat)):
                     row["time_s"] = t
