@@ -9,6 +9,7 @@ from jaxtyping import Array, Bool, Float, Int
 from scipy.spatial import cKDTree
 
 from ._checks import positive, positive_int
+from ._fused_sum import fused_sum
 from .bonds import Bonds
 from .geometry import Particles
 
@@ -56,15 +57,15 @@ class NeighbourList(Bonds):
         return g.at[self.index, self.reverse_index].get(mode="fill", fill_value=0)
 
     def projection_sum(self, u, v, c):
-        # one component at a time: gathers of (N,) columns with a zero row for the sentinel,
-        # and (N, K) arrays only (XLA:CPU gathers and reduces (N, K, d) arrays several times slower)
+        # gathers of (N,) columns with a zero row for the sentinel, and (N, K) arrays only
+        # (XLA:CPU gathers and reduces (N, K, d) arrays several times slower); the d sums in one pass
         d = u.shape[1]
         index = self.index
         pad = lambda f: jnp.concatenate([f, jnp.zeros((1,), f.dtype)])  # noqa: E731
         xi = self.xi_components or [self.xi[..., a] for a in range(d)]
         e = sum(xi[a] * (pad(u[:, a])[index] - u[:, a, None]) for a in range(d)) * jnp.where(self.mask, c, 0.0)
         e = e * pad(v)[index]
-        return jnp.stack([jnp.sum(e * xi[a], 1) for a in range(d)], -1)
+        return jnp.stack(fused_sum(e * xi[a] for a in range(d)), -1)
 
 
 def build(

@@ -1,5 +1,6 @@
 import math
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -133,3 +134,39 @@ def test_bad_particles(x, volume, spacing, match):
 def test_bad_geometry(call, match):
     with pytest.raises(ValueError, match=match):
         call()
+
+
+def test_fused_sum_is_the_sum_with_its_derivatives_and_batching():
+    # the one-pass sum of the bond sums (gpd_jax/_fused_sum.py) against jnp.sum: values, JVP,
+    # linearize + transpose (reverse mode), vmap over either axis, and second derivatives
+    from gpd_jax._fused_sum import fused_sum
+
+    rng = np.random.default_rng(0)
+    a, b, ta, tb = (jnp.asarray(rng.standard_normal((5, 7))) for _ in range(4))
+
+    def f(a, b):  # a nonlinear function of the sums, so every rule is exercised
+        s, t = fused_sum((jnp.sin(a) * b, a * a))
+        return jnp.sum(s * t ** 2)
+
+    def ref(a, b):
+        return jnp.sum(jnp.sum(jnp.sin(a) * b, 1) * jnp.sum(a * a, 1) ** 2)
+
+    np.testing.assert_allclose(f(a, b), ref(a, b), rtol=1e-13)
+    np.testing.assert_allclose(jax.jvp(f, (a, b), (ta, tb))[1], jax.jvp(ref, (a, b), (ta, tb))[1], rtol=1e-12)
+    for got, want in zip(jax.grad(f, (0, 1))(a, b), jax.grad(ref, (0, 1))(a, b)):
+        np.testing.assert_allclose(got, want, rtol=1e-12)
+    hvp = lambda g: jax.jvp(jax.grad(g), (a,), (ta,))[1]  # noqa: E731
+    np.testing.assert_allclose(hvp(lambda a: f(a, b)), hvp(lambda a: ref(a, b)), rtol=1e-11)
+    _, lin = jax.linearize(lambda a: fused_sum((a, 2 * a)), a)
+    (ct,) = jax.linear_transpose(lin, a)((jnp.ones(5), jnp.zeros(5)))
+    np.testing.assert_array_equal(ct, np.ones((5, 7)))
+    c = jnp.asarray(rng.standard_normal((3, 5, 7)))
+    for axis in (0, 2):  # a batched and an unbatched operand
+        x = jnp.moveaxis(c, axis, 0)
+        y = jnp.asarray(rng.standard_normal(x.shape[1:]))
+        out = jax.vmap(lambda x, y: fused_sum((x, y * x)), in_axes=(axis, None))(c, y)
+        np.testing.assert_allclose(out[0], jnp.sum(x, 2), rtol=1e-13)
+        np.testing.assert_allclose(out[1], jnp.sum(y * x, 2), rtol=1e-13)
+    assert jax.jit(fused_sum, static_argnums=1)((a, b), 0)[1].shape == (7,)
+    with pytest.raises(ValueError, match="one shape"):
+        fused_sum((a, b[:, :3]))

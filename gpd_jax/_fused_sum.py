@@ -1,0 +1,65 @@
+"""Several sums over one axis in a single pass: ``fused_sum((g_1, ..., g_n), axis)``.
+
+The bond sums of the padded gather (Σ_j over the K slots of an (N, K) bond quantity, one per
+force or tensor component) are where its time goes. XLA:CPU (jaxlib 0.10) handed each
+single-operand ``reduce`` of these programs to its YNN library, which did not take in the gather
+or the select before it: the bond term was written out as an (N, K) array and read back once per
+component. One
+variadic ``reduce`` of all the components is compiled by XLA itself, with the bond term fused
+in, so the bonds are read once (bond-based f(u), 2-D N = 1e5: 20 -> 8 ms, 3-D: 129 -> 39 ms;
+ad hoc, ``benchmarks/throughput.py`` for the committed rates).
+
+``jax.lax.reduce`` with several operands differentiates into a tree of slices (its JVP ran
+13x slower than the sum), so this is a primitive with the rules of the linear map it is:
+the JVP is the same sum of the tangents, the transpose a broadcast, and ``vmap`` moves the
+batch axis in front.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+from jax.extend.core import Primitive
+from jax.interpreters import ad, batching, mlir
+
+fused_sum_p = Primitive("fused_sum")
+fused_sum_p.multiple_results = True
+
+
+def fused_sum(gs, axis: int = 1) -> tuple:
+    """``tuple(jnp.sum(g, axis) for g in gs)`` in one pass over the arrays (all of one shape)."""
+    gs = tuple(gs)
+    shapes = {jnp.shape(g) for g in gs}
+    if len(shapes) != 1:
+        raise ValueError(f"fused_sum: the arrays must share one shape; got {sorted(shapes)}")
+    return tuple(fused_sum_p.bind(*gs, axis=axis % len(shapes.pop())))
+
+
+def _add(x, y):
+    return tuple(a + b for a, b in zip(x, y))
+
+
+def _reduce(*gs, axis):
+    return jax.lax.reduce(gs, tuple(jnp.zeros((), g.dtype) for g in gs), _add, (axis,))
+
+
+def _abstract_eval(*avals, axis):
+    return [jax.core.ShapedArray(a.shape[:axis] + a.shape[axis + 1:], a.dtype, weak_type=a.weak_type) for a in avals]
+
+
+def _transpose(cts, *gs, axis):
+    # the sum's adjoint: each cotangent broadcast back along the summed axis
+    return [jnp.broadcast_to(jnp.expand_dims(ad.instantiate_zeros(ct), axis), g.aval.shape) for ct, g in zip(cts, gs)]
+
+
+def _batch(args, dims, axis):
+    size = next(a.shape[d] for a, d in zip(args, dims) if d is not None)
+    args = [batching.bdim_at_front(a, d, size) for a, d in zip(args, dims)]
+    return fused_sum_p.bind(*args, axis=axis + 1), [0] * len(args)
+
+
+fused_sum_p.def_impl(_reduce)
+fused_sum_p.def_abstract_eval(_abstract_eval)
+mlir.register_lowering(fused_sum_p, mlir.lower_fun(_reduce, multiple_results=True))
+ad.deflinear2(fused_sum_p, _transpose)
+batching.primitive_batchers[fused_sum_p] = _batch
