@@ -3,11 +3,10 @@
 The bond sums of the padded gather (Σ_j over the K slots of an (N, K) bond quantity, one per
 force or tensor component) are where its time goes. XLA:CPU (jaxlib 0.10) handed each
 single-operand ``reduce`` of these programs to its YNN library, which did not take in the gather
-or the select before it: the bond term was written out as an (N, K) array and read back once per
-component. One
-variadic ``reduce`` of all the components is compiled by XLA itself, with the bond term fused
-in, so the bonds are read once (bond-based f(u), 2-D N = 1e5: 20 -> 8 ms, 3-D: 129 -> 39 ms;
-ad hoc, ``benchmarks/throughput.py`` for the committed rates).
+or the select before it: the bond term was written out as an (N, K) array and read back once
+per component. XLA compiles one variadic ``reduce`` of all the components itself, with the bond
+term fused in, so the bonds are read once (bond-based f(u), 2-D N = 1e5: 20 -> 8.6 ms, 3-D:
+129 -> 39 ms; ad hoc; ``benchmarks/throughput.py`` has the committed rates).
 
 ``jax.lax.reduce`` with several operands differentiates into a tree of slices (its JVP ran
 13x slower than the sum), so this is a primitive with the rules of the linear map it is:
