@@ -34,6 +34,21 @@ def fused_sum(gs, axis: int = 1) -> tuple:
     return tuple(fused_sum_p.bind(*gs, axis=axis % len(shapes.pop())))
 
 
+def slot_sum(g):
+    """Σ over axis 1 of g (N, K, ...) -> (N, ...), every trailing component in one
+    :func:`fused_sum`; a single component as the sum of two half-width sums, since a reduce of one
+    operand would go to YNN (2-D N = 1e5, K = 36, gather and select fused: 3.3 against 6.2 ms, ad hoc)."""
+    n, k = g.shape[:2]
+    parts = jnp.reshape(g, (n, k, -1))
+    comps = [parts[..., i] for i in range(parts.shape[-1])]
+    if len(comps) > 1 or k < 2:
+        return jnp.reshape(jnp.stack(fused_sum(comps), -1), g.shape[:1] + g.shape[2:])
+    h = k // 2
+    lo, hi = fused_sum((comps[0][:, :h], comps[0][:, h:2 * h]))
+    total = lo + hi if k % 2 == 0 else lo + hi + comps[0][:, -1]
+    return jnp.reshape(total, g.shape[:1] + g.shape[2:])
+
+
 def _add(x, y):
     return tuple(a + b for a, b in zip(x, y))
 

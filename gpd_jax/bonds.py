@@ -22,7 +22,7 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Bool, Float
 
-from ._fused_sum import fused_sum
+from ._fused_sum import slot_sum
 
 
 class Bonds(eqx.Module):
@@ -63,13 +63,7 @@ class Bonds(eqx.Module):
         cannot leak into values or gradients).
         """
         m = jnp.reshape(self.mask, jnp.shape(self.mask) + (1,) * (g.ndim - 2))
-        g = jnp.where(m, g, jnp.zeros((), g.dtype))
-        if g.ndim == 2:
-            return jnp.sum(g, axis=1)
-        # all trailing components in one pass over the bonds (see _fused_sum)
-        parts = jnp.reshape(g, g.shape[:2] + (-1,))
-        sums = fused_sum(parts[..., i] for i in range(parts.shape[-1]))
-        return jnp.reshape(jnp.stack(sums, -1), g.shape[:1] + g.shape[2:])
+        return slot_sum(jnp.where(m, g, jnp.zeros((), g.dtype)))  # one pass over the bonds
 
     def here(self, f: Array) -> Array:
         """Value of a point function at each bond's near end, broadcastable against bond
