@@ -170,3 +170,14 @@ def test_fused_sum_is_the_sum_with_its_derivatives_and_batching():
     assert jax.jit(fused_sum, static_argnums=1)((a, b), 0)[1].shape == (7,)
     with pytest.raises(ValueError, match="one shape"):
         fused_sum((a, b[:, :3]))
+
+
+@pytest.mark.parametrize("shape", [(4, 1), (4, 6), (4, 7), (4, 7, 2, 3)])
+def test_slot_sum_equals_the_sum_over_bond_slots(shape):
+    # even, odd and single-slot K (two half-width sums plus the odd slot), and tensor components
+    from gpd_jax._fused_sum import slot_sum
+
+    g = jnp.asarray(np.random.default_rng(1).standard_normal(shape))
+    np.testing.assert_allclose(jax.jit(slot_sum)(g), jnp.sum(g, 1), rtol=1e-13)
+    np.testing.assert_allclose(jax.grad(lambda g: jnp.sum(slot_sum(g) ** 2))(g),
+                               jax.grad(lambda g: jnp.sum(jnp.sum(g, 1) ** 2))(g), rtol=1e-13)
