@@ -5,8 +5,8 @@ force or tensor component) are where its time goes. XLA:CPU (jaxlib 0.10) handed
 single-operand ``reduce`` of these programs to its YNN library, which did not take in the gather
 or the select before it: the bond term was written out as an (N, K) array and read back once
 per component. XLA compiles one variadic ``reduce`` of all the components itself, with the bond
-term fused in, so the bonds are read once (bond-based f(u), 2-D N = 1e5: 20 -> 8.6 ms, 3-D:
-129 -> 39 ms; ad hoc; ``benchmarks/throughput.py`` has the committed rates).
+term fused in, so the bonds are read once (bond-based f(u), 2-D N = 1e5: 14.6 -> 8.4 ms, 3-D:
+113 -> 54 ms; ``benchmarks/bond_sums.py``).
 
 ``jax.lax.reduce`` with several operands differentiates into a tree of slices (its JVP ran
 13x slower than the sum), so this is a primitive with the rules of the linear map it is:
