@@ -58,7 +58,11 @@ def _reduce(*gs, axis):
 
 
 def _abstract_eval(*avals, axis):
-    return [jax.core.ShapedArray(a.shape[:axis] + a.shape[axis + 1:], a.dtype, weak_type=a.weak_type) for a in avals]
+    # ``update`` keeps the inputs' other types (under shard_map, the mesh axes they vary over);
+    # the sharding loses the summed axis, as jnp.sum's does
+    return [a.update(shape=a.shape[:axis] + a.shape[axis + 1:],
+                     sharding=a.sharding.update(spec=jax.sharding.PartitionSpec(
+                         *(s for i, s in enumerate(a.sharding.spec) if i != axis)))) for a in avals]
 
 
 def _transpose(cts, *gs, axis):

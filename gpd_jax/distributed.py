@@ -1,4 +1,4 @@
-"""Several devices and processes on JAX's own sharding: domain decomposition of the grid stencil.
+"""Several devices and processes on JAX's own sharding: domain decomposition of the bond sums.
 
 The grid of a scene on a regular grid (:class:`~gpd_jax.stencil.GridStencil`) is cut along its
 first axis into equal slabs over one axis of a :class:`jax.sharding.Mesh`. Each device lays its
@@ -11,18 +11,30 @@ rounding. No communication layer of the project's own: the halo exchange is a
 collective-permute of XLA, and reverse-mode differentiation transposes it into the opposite
 exchange.
 
+A scene on a neighbour list (:class:`~gpd_jax.neighbours.NeighbourList`, any cloud) is cut
+into blocks of particles instead: the particles sorted along their first coordinate (stable),
+P blocks of B = ⌈N/P⌉ of them (the last padded), one per device. On the host every block gets
+its neighbour table as rows of its extended array [its B rows | the H rows it needs from block
+p − 1 | the H it needs from block p + 1] and the lists of its rows that blocks p ± 1 need;
+inside :func:`jax.shard_map` each device sends those rows of the point functions with
+:func:`jax.lax.ppermute`, gathers its bonds from the extended array in the list's slot order
+and sums them as the list does. The blocks' bonds must stay within the adjacent blocks (a
+block at least a horizon wide along x).
+
 :func:`shard` is the one switch: ``gpd.solve(gpd.distributed.shard(scene, mesh), method)``
 runs every solver ("static", "relaxation", "verlet", with or without damage) and its
 derivatives with the scene's bond sums sharded. It returns a :class:`~gpd_jax.scene.Scene`
 whose bonds are a :class:`ShardedStencil`: a grid stencil whose two force sums,
 :meth:`~ShardedStencil.projection_sum` (bond-based, Eq. 84) and :meth:`~ShardedStencil.pair_sum`
 (the LPS dilatation, deviatoric sum and force state; the correspondence model's sums), run
-slab by slab; the solvers, the materials and the damage model are the single-device code,
-unchanged (the solvers sit above this module in the import layers and do not know it). What
-is sharded and what is not:
+slab by slab (or a :class:`ShardedNeighbours`, whose two sums run block by block); the
+solvers, the materials and the damage model are the single-device code, unchanged (the
+solvers sit above this module in the import layers and do not know it). What is sharded and
+what is not:
 
-- sharded: the O(N K) work of every force evaluation (each device sums its slab's bonds; the
-  bond quantities (K, G) enter replicated and each device reads only its slab's nodes);
+- sharded: the O(N K) work of every force evaluation (each device sums its slab's or block's
+  bonds; the bond quantities (K, G) or (N, K) enter replicated and each device reads only its
+  slab's nodes or its block's rows of them);
   communication per force: one halo exchange of 2 × reach planes per pair sum (one for the
   bond-based force, three for LPS), and one all-reduce (``psum``) of the particles' forces,
   (N, d), which assembles the result in the particle layout the solvers carry;
@@ -55,6 +67,8 @@ from jaxtyping import Array, Float, Int
 
 from . import materials
 from ._checks import is_concrete
+from ._fused_sum import fused_sum, slot_sum
+from .neighbours import NeighbourList
 from .scene import Scene
 from .stencil import ROLLED_UNROLL, UNROLL, GridStencil
 
@@ -453,53 +467,287 @@ class ShardedStencil(GridStencil):
         return self._run(local, leaves, bond_data)
 
 
+class _Blocks(NamedTuple):
+    own: np.ndarray  # (P B,) every block's particles, sorted along x_1; N pads the last block
+    local: np.ndarray  # (P B, K) the neighbours as rows of the block's extended array; B + 2H: none
+    up: np.ndarray  # (P H,) the rows of each block that block p + 1 needs; B pads
+    down: np.ndarray  # (P H,) the rows of each block that block p − 1 needs; B pads
+    size: int  # B
+    halo: int  # H
+
+
+def _mesh_axis(mesh: Mesh, axis: str | None) -> str:
+    names = tuple(mesh.axis_names)
+    if axis is None:
+        if len(names) != 1:
+            raise ValueError(f"axis must name one of the mesh's axes {names} when the mesh has more than one; got None")
+        axis = names[0]
+    if axis not in names:
+        raise ValueError(f"axis must be one of the mesh's axes {names}; got {axis!r}")
+    return axis
+
+
+def _blocks(index: np.ndarray, x0: np.ndarray, p: int) -> _Blocks | None:
+    """The particles sorted along their first coordinate ``x0`` (stable) and cut into ``p``
+    blocks of B = ⌈N/p⌉, with the neighbour table of every block in its extended array
+    [its B rows | H rows from block p − 1 | H rows from block p + 1 | a zero row] and the send
+    lists of that exchange; None when a block's bonds reach beyond the adjacent blocks."""
+    n, k = index.shape
+    b = -(-n // p)
+    order = np.argsort(x0, kind="stable")
+    own = np.full(p * b, n, np.int64)
+    own[:n] = order
+    block = np.empty(n, np.int64)
+    block[order] = np.arange(n) // b
+    row = np.empty(n, np.int64)
+    row[order] = np.arange(n) % b
+    real = index < n
+    safe = np.where(real, index, 0)
+    step = np.where(real, block[safe] - block[:, None], 0)  # block of j less block of i, per bond
+    if np.any(np.abs(step) > 1):
+        return None
+    # every block's particles, the far ends of their bonds and the step to the far end's block
+    blocks = []
+    for q in range(p):
+        mine = own[q * b:(q + 1) * b]
+        mine = mine[mine < n]
+        j, s, r = index[mine], step[mine], real[mine]
+        # the far ends it needs from the block below (step −1) and from the one above (+1), sorted
+        blocks.append((j, s, r, np.unique(j[r & (s == -1)]), np.unique(j[r & (s == 1)])))
+    h = max([1] + [max(len(below), len(above)) for *_, below, above in blocks])
+    up, down = np.full((p, h), b, np.int64), np.full((p, h), b, np.int64)
+    local = np.full((p * b, k), b + 2 * h, np.int64)
+    for q, (j, s, r, below, above) in enumerate(blocks):
+        if q > 0:
+            up[q - 1, : len(below)] = row[below]
+        if q < p - 1:
+            down[q + 1, : len(above)] = row[above]
+        at = np.full(j.shape, b + 2 * h, np.int64)
+        at[r & (s == 0)] = row[j[r & (s == 0)]]
+        at[r & (s == -1)] = b + np.searchsorted(below, j[r & (s == -1)])
+        at[r & (s == 1)] = b + h + np.searchsorted(above, j[r & (s == 1)])
+        local[q * b: q * b + len(j)] = at
+    i32 = np.int32
+    return _Blocks(own.astype(i32), local.astype(i32), up.reshape(-1).astype(i32), down.reshape(-1).astype(i32), b, h)
+
+
+class ShardedNeighbours(NeighbourList):
+    """A :class:`~gpd_jax.neighbours.NeighbourList` whose bond sums over the particles run in
+    blocks of particles over the devices of a mesh: the particles sorted along their first
+    coordinate and cut into P blocks of B = ⌈N/P⌉, one per device. :meth:`projection_sum` (the
+    bond-based force, Eq. 84) and :meth:`pair_sum` (the state-based and correspondence sums: the
+    LPS dilatation, its deviatoric sum and its force state) each take the device's block of
+    their point functions, send to the blocks before and after it the rows those need (their
+    halos, :func:`jax.lax.ppermute` under :func:`jax.shard_map`, one exchange per sum), sum the
+    bonds of the block's particles over its extended rows [own | halo from below | halo from
+    above] in the list's own slot order, and write the sums at the block's particles; one
+    ``psum`` over the devices assembles the result (N, ...). The bond quantities (N, K, ...)
+    enter replicated and every device reads its block's rows of them. Every other bond
+    operation (``here``, ``neighbour``, ``sum``, ``reverse``: the bond data, the Jacobi diagonal,
+    the damage history) is the list's own, on every device.
+
+    Attributes (besides the list's):
+        own: every block's particles (P B,), sorted along x_1; N pads the last block; sharded
+            along the blocks.
+        local: every block's neighbour table (P B, K): the far end of slot (i, k) as a row of the
+            block's extended array [B own rows | H rows from block p − 1 | H rows from block
+            p + 1 | a zero row], B + 2H on empty slots; sharded along the blocks.
+        send_up: the rows of each block that block p + 1 needs (P H,), B pads; sharded.
+        send_down: the rows of each block that block p − 1 needs (P H,), B pads; sharded.
+        block: B, particles per block (static).
+        halo: H, rows per halo (the largest a block needs from one neighbour) (static).
+        mesh: the device mesh (static).
+        axis: the mesh axis the blocks are laid along (static).
+    """
+
+    # keyword-only: the list's last field has a default
+    own: Int[Array, " PB"] = eqx.field(kw_only=True)
+    local: Int[Array, "PB K"] = eqx.field(kw_only=True)
+    send_up: Int[Array, " PH"] = eqx.field(kw_only=True)
+    send_down: Int[Array, " PH"] = eqx.field(kw_only=True)
+    block: int = eqx.field(static=True, kw_only=True)
+    halo: int = eqx.field(static=True, kw_only=True)
+    mesh: Mesh = eqx.field(static=True, kw_only=True)
+    axis: str = eqx.field(static=True, kw_only=True)
+
+    @property
+    def devices(self) -> int:
+        """Number of blocks (devices along :attr:`axis`)."""
+        return int(self.mesh.shape[self.axis])
+
+    @property
+    def neighbours(self) -> NeighbourList:
+        """The unsharded list: the same bonds on one device."""
+        return NeighbourList(**{f.name: getattr(self, f.name) for f in dataclasses.fields(NeighbourList)})
+
+    def _run(self, local, shared, points, bond):
+        """``local(tables, shared, points, bond)`` under shard_map: ``tables`` (own, local,
+        send_up, send_down) sharded along the blocks, the other pytrees replicated."""
+        spec = P(self.axis)
+        run = jax.shard_map(local, mesh=self.mesh, in_specs=((spec,) * 4, P(), P(), P()), out_specs=P())
+        return run((self.own, self.local, self.send_up, self.send_down), shared, points, bond)
+
+    def _rows(self, b, own):
+        """A bond quantity (N, K, ...) at the block's particles (B, K, ...); one that broadcasts
+        over the particles as it is."""
+        if jnp.ndim(b) >= 1 and jnp.shape(b)[0] == self.n and self.n > 1:
+            return jnp.take(b, own, axis=0, mode="fill", fill_value=0)
+        return b
+
+    def _extend(self, w, up, down):
+        """The block's rows w (B, C) with the rows the blocks before and after it send
+        (:func:`jax.lax.ppermute`; zeros at the ends) and a zero row: (B + 2H + 1, C)."""
+        h, c, p = self.halo, w.shape[1], self.devices
+        if p > 1:
+            send = lambda rows: jnp.take(w, rows, axis=0, mode="fill", fill_value=0)  # noqa: E731
+            below = jax.lax.ppermute(send(up), self.axis, [(i, i + 1) for i in range(p - 1)])
+            above = jax.lax.ppermute(send(down), self.axis, [(i + 1, i) for i in range(p - 1)])
+        else:
+            below = above = jnp.zeros((h, c), w.dtype)
+        return jnp.concatenate([w, below, above, jnp.zeros((1, c), w.dtype)])
+
+    def _to_particles(self, f, own):
+        """The block's sums (B, ...) written at its particles and summed over the blocks: (N, ...)."""
+        out = jnp.zeros((self.n,) + f.shape[1:], f.dtype).at[own].set(f, mode="drop")
+        return jax.lax.psum(out, self.axis)
+
+    def projection_sum(self, u, v, c):
+        """Σ_j c_ij V_j (ξ ⊗ ξ)(u_j − u_i) (N, d), as :meth:`NeighbourList.projection_sum
+        <gpd_jax.neighbours.NeighbourList.projection_sum>`, block by block with one halo
+        exchange of u and V."""
+        d = u.shape[1]
+        xi = self.xi_components or tuple(self.xi[..., a] for a in range(d))
+
+        def local(tables, shared, points, c):
+            own, index, up, down = tables
+            (mask, xi), (u, v) = shared, points
+            w = jnp.concatenate([jnp.take(u, own, axis=0, mode="fill", fill_value=0),
+                                 jnp.take(v, own, mode="fill", fill_value=0)[:, None].astype(u.dtype)], axis=1)
+            ext = self._extend(w, up, down)
+            xi = [self._rows(x, own) for x in xi]
+            e = sum(xi[a] * (ext[:, a][index] - w[:, a, None]) for a in range(d))
+            e = e * jnp.where(self._rows(mask, own), self._rows(c, own), 0.0) * ext[:, d][index].astype(v.dtype)
+            return self._to_particles(jnp.stack(fused_sum(e * xi[a] for a in range(d)), -1), own)
+
+        return self._run(local, (self.mask, xi), (u, v), c)
+
+    def pair_sum(self, fn, points, bond_data=()):
+        """Σ_j fn(p_i, p_j, b_ij, ξ_ij, |ξ_ij|) (N, ...), as :meth:`Bonds.pair_sum
+        <gpd_jax.bonds.Bonds.pair_sum>`, block by block: the point functions of ``points`` cross
+        to the neighbouring blocks in one halo exchange."""
+        leaves, tree = jax.tree.flatten(points)
+        dtype = jnp.result_type(*leaves)
+        widths = [int(np.prod(f.shape[1:])) for f in leaves]
+        cut = np.cumsum([0] + widths)
+
+        def local(tables, shared, leaves, bond_data):
+            own, index, up, down = tables
+            mask, xi, length = (self._rows(b, own) for b in shared)
+            rows = [jnp.take(f, own, axis=0, mode="fill", fill_value=0) for f in leaves]
+            w = jnp.concatenate([r.reshape(r.shape[0], -1).astype(dtype) for r in rows], axis=1)  # one exchange
+            far = self._extend(w, up, down)[index]
+
+            def unpack(flat):
+                lead = flat.shape[:-1]
+                return tree.unflatten([flat[..., a:b].reshape(lead + f.shape[1:]).astype(f.dtype)
+                                       for a, b, f in zip(cut[:-1], cut[1:], leaves)])
+
+            pi = jax.tree.map(lambda f: f[:, None], unpack(w))
+            bd = jax.tree.map(lambda b: self._rows(b, own), bond_data)
+            g = fn(pi, unpack(far), bd, xi, length)
+            m = jnp.reshape(mask, jnp.shape(mask) + (1,) * (g.ndim - 2))
+            return self._to_particles(slot_sum(jnp.where(m, g, jnp.zeros((), g.dtype))), own)
+
+        return self._run(local, (self.mask, self.xi, self.length), leaves, bond_data)
+
+
+def _shard_neighbours(bonds: NeighbourList, x: np.ndarray, mesh: Mesh, axis: str | None) -> ShardedNeighbours:
+    """The list's blocks over ``mesh`` (:class:`ShardedNeighbours`), the particles sorted along x_1."""
+    if not is_concrete(bonds.index, bonds.mask):
+        raise ValueError("scene.bonds must be concrete for shard (it cuts the particles into blocks on the host): shard "
+                         "the scene outside jit and swap traced parameters in afterwards")
+    axis = _mesh_axis(mesh, axis)
+    p = int(mesh.shape[axis])
+    index, x0 = np.asarray(bonds.index), np.asarray(x)[:, 0]
+    lay = _blocks(index, x0, p)
+    if lay is None:
+        fits = next(q for q in range(p - 1, 0, -1) if _blocks(index, x0, q) is not None)
+        raise ValueError(f"mesh axis {axis!r} has {p} devices, which cut the {index.shape[0]} particles (sorted along x) "
+                         f"into blocks of {-(-index.shape[0] // p)} whose bonds reach beyond the adjacent blocks: use at "
+                         f"most {fits} devices")
+    on_blocks = NamedSharding(mesh, P(axis))
+    return ShardedNeighbours(
+        **{f.name: getattr(bonds, f.name) for f in dataclasses.fields(NeighbourList)},
+        own=jax.device_put(lay.own, on_blocks),
+        local=jax.device_put(lay.local, on_blocks),
+        send_up=jax.device_put(lay.up, on_blocks),
+        send_down=jax.device_put(lay.down, on_blocks),
+        block=lay.size,
+        halo=lay.halo,
+        mesh=mesh,
+        axis=axis,
+    )
+
+
 def shard(scene: Scene, mesh: Mesh, *, axis: str | None = None) -> Scene:
     """The scene with its bond sums sharded over ``mesh``: what :func:`gpd_jax.solve` (every
     method), :func:`gpd_jax.internal_force` and their derivatives take unchanged, with the results
     of the unsharded scene to rounding.
 
-    The scene's bonds become a :class:`ShardedStencil`: the grid cut into slabs along its first
-    axis, one per device of the mesh axis, whose force sums (bond-based, LPS, correspondence)
-    run slab by slab with a halo exchange. The scene's other arrays are placed on the mesh,
-    replicated (:class:`jax.sharding.NamedSharding`).
+    A grid stencil's bonds become a :class:`ShardedStencil`: the grid cut into slabs along its
+    first axis, one per device of the mesh axis, whose force sums (bond-based, LPS,
+    correspondence) run slab by slab with a halo exchange. A neighbour list's become a
+    :class:`ShardedNeighbours`: the particles sorted along their first coordinate and cut into
+    one block per device, whose force sums run block by block with a halo exchange. The scene's
+    other arrays are placed on the mesh, replicated (:class:`jax.sharding.NamedSharding`).
 
     Args:
-        scene: a scene on the grid stencil (``bonds="stencil"``, or "auto" on a grid); the bonds
-            must be concrete (shard outside jit; the material, loads and other float leaves may
-            be swapped or traced afterwards, e.g. ``eqx.tree_at`` on ``material.E`` under
-            :func:`jax.grad`).
+        scene: a scene on the grid stencil (``bonds="stencil"``, or "auto" on a grid) or on a
+            neighbour list (``bonds="gather"``, any cloud); the bonds must be concrete (shard
+            outside jit; the material, loads and other float leaves may be swapped or traced
+            afterwards, e.g. ``eqx.tree_at`` on ``material.E`` under :func:`jax.grad`).
         mesh: the devices, e.g. ``Mesh(jax.devices(), ("x",))``.
-        axis: the mesh axis to lay the slabs along (default the mesh's only axis).
+        axis: the mesh axis to lay the slabs or blocks along (default the mesh's only axis).
 
-    Raises ValueError when the bonds are not a grid stencil, ``axis`` is not an axis of
-    ``mesh``, or the slabs would be thinner than the halo (fewer planes than ``reach`` per
-    device).
+    Raises TypeError when ``scene`` is not a Scene or ``mesh`` not a Mesh; ValueError when the
+    bonds are neither a grid stencil nor a neighbour list, ``axis`` is not an axis of ``mesh``,
+    the slabs would be thinner than the halo (fewer planes than ``reach`` per device), or a
+    block's bonds would reach beyond the adjacent blocks (both name the most devices allowed).
     """
     if not isinstance(scene, Scene):
         raise TypeError(f"scene must be a gpd_jax.Scene; got {type(scene).__name__}")
     bonds = scene.bonds
-    if not isinstance(bonds, GridStencil):
-        raise ValueError(f"scene.bonds must be a GridStencil (bonds='stencil') for shard; got {type(bonds).__name__}: "
-                         "build the scene on a grid with bonds='stencil'")
-    if isinstance(bonds, ShardedStencil):
-        bonds = bonds.stencil
+    if not isinstance(bonds, (GridStencil, NeighbourList)):
+        raise ValueError(f"scene.bonds must be a GridStencil (bonds='stencil') or a NeighbourList (bonds='gather') for "
+                         f"shard; got {type(bonds).__name__}: build the scene with bonds='stencil' or bonds='gather'")
     if not isinstance(mesh, Mesh):
         raise TypeError(f"mesh must be a jax.sharding.Mesh; got {type(mesh).__name__}")
-    lay = _layout(bonds, mesh, axis, "shard", "shard the scene outside jit and swap traced parameters in afterwards")
-    on_slabs = NamedSharding(mesh, P(lay.axis))
-    sharded = ShardedStencil(
-        **{f.name: getattr(bonds, f.name) for f in dataclasses.fields(GridStencil)},
-        slot=jax.device_put(lay.slot, on_slabs),
-        slab_particle=jax.device_put(lay.particle_at, on_slabs),
-        node=jnp.asarray(lay.node),
-        grid=lay.grid,
-        mesh=mesh,
-        axis=lay.axis,
-    )
+    if isinstance(bonds, NeighbourList):
+        if isinstance(bonds, ShardedNeighbours):
+            bonds = bonds.neighbours
+        sharded = _shard_neighbours(bonds, scene.particles.x, mesh, axis)
+        keep = (sharded.own, sharded.local, sharded.send_up, sharded.send_down)
+    else:
+        if isinstance(bonds, ShardedStencil):
+            bonds = bonds.stencil
+        lay = _layout(bonds, mesh, axis, "shard", "shard the scene outside jit and swap traced parameters in afterwards")
+        on_slabs = NamedSharding(mesh, P(lay.axis))
+        sharded = ShardedStencil(
+            **{f.name: getattr(bonds, f.name) for f in dataclasses.fields(GridStencil)},
+            slot=jax.device_put(lay.slot, on_slabs),
+            slab_particle=jax.device_put(lay.particle_at, on_slabs),
+            node=jnp.asarray(lay.node),
+            grid=lay.grid,
+            mesh=mesh,
+            axis=lay.axis,
+        )
+        keep = (sharded.slot, sharded.slab_particle)
     replicated = NamedSharding(mesh, P())
 
     def place(leaf):
+        if any(leaf is k for k in keep):  # sharded along the slabs or blocks already
+            return leaf
         return jax.device_put(leaf, replicated) if isinstance(leaf, jax.Array) and is_concrete(leaf) else leaf
 
     scene = eqx.tree_at(lambda s: s.bonds, scene, sharded)
-    return jax.tree.map(lambda leaf: leaf if leaf is sharded.slot or leaf is sharded.slab_particle else place(leaf), scene)
+    return jax.tree.map(place, scene)

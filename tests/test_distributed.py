@@ -284,8 +284,8 @@ def test_the_sharded_scene_exchanges_halos_and_gathers_nothing(solved):
 
 def test_shard_rejects_what_it_cannot_shard():
     mesh = Mesh(np.array(jax.devices()[:1]), ("x",))
-    with pytest.raises(ValueError, match="scene.bonds must be a GridStencil"):
-        gpd.distributed.shard(_small_scene("gather"), mesh)
+    with pytest.raises(TypeError, match="scene must be a gpd_jax.Scene; got NeighbourList"):
+        gpd.distributed.shard(_small_scene("gather").bonds, mesh)
     with pytest.raises(TypeError, match="mesh must be a jax.sharding.Mesh; got int"):
         gpd.distributed.shard(_small_scene(), 4)
     with pytest.raises(ValueError, match=r"axis must be one of the mesh's axes \('x',\); got 'y'"):
