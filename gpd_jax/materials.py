@@ -247,7 +247,9 @@ class BondBased(Material):
         c_aaaa = elasticity_tensor(self.E, self.nu, self.plane, self.dim)[0, 0, 0, 0]
         # W_i^a = ¼ Σ_j k_ij ξ_a⁴ V_j for ε_aa = 1;  continuum W_a = ½ C_aaaa
         w_pd = 0.25 * bonds.sum((k * vj)[..., None] * bonds.xi**4)
-        g = 0.5 * c_aaaa / w_pd  # (N, d)
+        # (N, d); a particle without bonds (a padding particle) takes 1, with a double where so
+        # that its 1/0 reaches neither the value nor the derivatives
+        g = jnp.where(w_pd > 0, 0.5 * c_aaaa / jnp.where(w_pd > 0, w_pd, 1.0), 1.0)
         if scene.has_ghosts:  # a ghost mirrors its source: it takes the source's factors
             g = g[scene.ghost_source]
         g_bar = 0.5 * (bonds.here(g) + bonds.neighbour(g))

@@ -9,7 +9,7 @@
 3. the solvers: ``solvers._common``, ``solvers.multigrid``, ``solvers.static``,
    ``solvers.relaxation``, ``solvers.verlet``, ``solvers.load_steps``, then the package
    ``solvers`` that gathers them,
-   and ``distributed``;
+   ``_xla_partition`` (a scene laid out for XLA's automatic partitioning) and ``distributed``;
 4. around a solution: ``io`` (writes fields already computed), ``fem``, ``postprocess``, ``plot``,
    ``statmech``;
 5. applications: ``scenes``, ``calibrate``, ``study`` (which fits with ``calibrate``),
@@ -34,7 +34,7 @@ LAYERS = (
     "geometry", "kernels", "bonds", "neighbours", "stencil", "operators", "materials", "damage", "scene", "equations",
     "lattice",
     "solvers._common", "solvers.multigrid", "solvers.static", "solvers.relaxation", "solvers.verlet", "solvers.load_steps", "solvers",
-    "distributed",
+    "_xla_partition", "distributed",
     "io", "fem", "postprocess", "plot", "statmech",
     "scenes", "calibrate", "study", "scenefile", "cli", "",
 )  # fmt: skip

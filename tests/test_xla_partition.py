@@ -1,0 +1,216 @@
+"""XLA's automatic partitioning of a gather-path scene (``_xla_partition.partition``) against the
+unsharded scene: the static solve and d(Σu)/dE through it, a relaxation, Verlet with damage, on
+1, 2 and 4 forced CPU devices; the compiled static solve's collectives and per-device shapes; the
+padding layout and the refused inputs on one device.
+
+The device count of a JAX process is fixed when JAX starts, so the multi-device checks run in a
+subprocess started with ``XLA_FLAGS=--xla_force_host_platform_device_count=4``; it prints one
+JSON line that the tests read.
+"""
+
+import json
+import os
+import re
+import subprocess
+import sys
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from jax.sharding import Mesh
+
+import gpd_jax as gpd
+from gpd_jax._xla_partition import partition
+
+SOLVES = r"""
+import json
+import sys
+import warnings
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax.sharding import Mesh
+import gpd_jax as gpd
+from gpd_jax._xla_partition import partition
+
+def rel(a, b):
+    return float(jnp.max(jnp.abs(a[: b.shape[0]] - b)) / jnp.max(jnp.abs(b)))
+
+def ghosts(a, n):
+    return float(jnp.max(jnp.abs(a[n:]))) if a.shape[0] > n else 0.0
+
+def static(scene):
+    # the static solve and d(Σu)/dE through it (implicit function theorem, custom_linear_solve)
+    def total(E):
+        u = gpd.solve(eqx.tree_at(lambda s: s.material.E, scene, E), "static", rtol=1e-12).u
+        return jnp.sum(u), u
+    (_, u), g = jax.value_and_grad(total, has_aux=True)(scene.material.E)
+    return u, float(g)
+
+def relax(scene):
+    # a fixed number of relaxation steps (rtol out of reach), so both runs take the same iterations
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        sol = gpd.solve(scene, "relaxation", rtol=1e-15, max_steps=400, chunk=200)
+    return sol.u, int(sol.iterations)
+
+def verlet(scene):
+    sol = gpd.solve(scene, "verlet", steps=40)
+    return sol.u, sol.damage
+
+out = {"devices": jax.device_count(), "static": {}, "grad_E": {}, "relaxation": {}, "verlet": {}, "ghosts": {},
+       "shards": {}}
+# the plate with a hole (Δx = 1 mm, side 12 mm, hole radius 3 mm, m = 3, mirror clamp: BiCGStab)
+plate = gpd.scenes.plate_with_hole(dx=1e-3, side=0.012, radius=0.003, bonds="gather")
+# Verlet with damage: a centre-cracked plate pulled apart by its grips, bonds breaking
+crack = gpd.scenes.centre_crack(0.003, width=0.012, height=0.012, dx=1e-3, strain=0.02, bonds="gather")
+n, n_crack = plate.particles.n, crack.particles.n
+out["n"] = [n, n_crack]
+u_ref, g_ref = static(plate)
+r_ref, it_ref = relax(plate)
+v_ref, phi_ref = verlet(crack)
+out["damaged"] = int(jnp.sum(phi_ref > 0.05))
+for p in (1, 2, 4):
+    mesh = Mesh(np.array(jax.devices()[:p]), ("x",))
+    # N = 148 plate particles: a multiple of 3 p pads them with ghosts on every mesh
+    scene, cracked = partition(plate, mesh, multiple=3 * p), partition(crack, mesh)
+    u, g = static(scene)
+    r, it = relax(scene)
+    v, phi = verlet(cracked)
+    out["static"][p], out["grad_E"][p] = rel(u, u_ref), abs(g - g_ref) / abs(g_ref)
+    out["relaxation"][p] = rel(r, r_ref) if it == it_ref else float("inf")
+    out["verlet"][p] = max(rel(v, v_ref), float(jnp.max(jnp.abs(phi[:n_crack] - phi_ref))))
+    out["ghosts"][p] = max(ghosts(u, n), ghosts(r, n), ghosts(v, n_crack), ghosts(phi, n_crack))
+    out["shards"][p] = {"n_padded": scene.particles.n, "n_crack": cracked.particles.n,
+                        "v": [list(s.data.shape) for s in v.addressable_shards],
+                        "index": [list(s.data.shape) for s in scene.bonds.index.addressable_shards]}
+    print(p, out["static"][p], out["grad_E"][p], out["relaxation"][p], out["verlet"][p], file=sys.stderr, flush=True)
+# the compiled static solve on 4 devices
+arrays, rest = eqx.partition(scene, eqx.is_array)
+solve = jax.jit(lambda a: gpd.solve(eqx.combine(a, rest), "static", rtol=1e-12, checks=False).u)
+out["hlo"] = solve.lower(arrays).compile().as_text()
+out["u_shards"] = [list(s.data.shape) for s in solve(arrays).addressable_shards]
+out["capacity"] = int(scene.bonds.capacity)
+print(json.dumps(out))
+"""
+
+
+def _run(script: str) -> dict:
+    env = {**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=4", "JAX_ENABLE_X64": "1",
+           "JAX_PLATFORMS": "cpu", "GPD_JAX_COMPILATION_CACHE": "0"}
+    done = subprocess.run([sys.executable, "-c", script], env=env, capture_output=True, text=True, timeout=1200)
+    assert done.returncode == 0, done.stderr[-4000:]
+    return json.loads(done.stdout.strip().splitlines()[-1])
+
+
+@pytest.fixture(scope="module")
+def solved():
+    return _run(SOLVES)
+
+
+@pytest.mark.slow
+def test_solves_of_the_partitioned_scene_equal_the_unsharded_ones(solved):
+    """Static, d(Σu)/dE, relaxation and Verlet with damage on 1, 2 and 4 devices against the
+    unsharded scene on its N particles; the ghost particles stay exactly at 0."""
+    assert solved["devices"] == 4
+    for what in ("static", "grad_E", "relaxation", "verlet"):
+        assert set(solved[what]) == {"1", "2", "4"}, what
+        for p, err in solved[what].items():
+            assert err <= 1e-12, (what, p, err)
+    assert all(err == 0.0 for err in solved["ghosts"].values()), solved["ghosts"]
+    assert solved["damaged"] >= 10  # bonds did break: the damage path was exercised
+
+
+@pytest.mark.slow
+def test_partitioned_arrays_are_held_in_blocks_of_the_particle_axis(solved):
+    n = solved["n"][0]
+    for p, row in solved["shards"].items():
+        p = int(p)
+        n_padded = row["n_padded"]
+        assert n_padded % (3 * p) == 0 and n < n_padded < n + 3 * p
+        assert row["n_crack"] % p == 0 and solved["n"][1] <= row["n_crack"] < solved["n"][1] + p
+        assert row["v"] == [[row["n_crack"] // p, 2]] * p  # Verlet's displacements
+        assert row["index"] == [[n_padded // p, solved["capacity"]]] * p
+
+
+@pytest.mark.slow
+def test_the_partitioned_static_solve_reduces_its_dot_products_across_devices(solved):
+    hlo = solved["hlo"]
+    assert "all-reduce" in hlo  # the Krylov dot products and norms
+    n_padded = solved["shards"]["4"]["n_padded"]
+    block = n_padded // 4
+    assert solved["u_shards"] == [[block, 2]] * 4
+    # the per-device program's parameters are blocks of the particle axis: (N'/4, K) tables
+    entry = hlo[hlo.index("ENTRY"):]
+    params = re.findall(r"(\w+\[[\d,]*\])\{?[^ ]*\s*parameter\(", entry) or re.findall(r"= (\w+\[[\d,]*\])[^=]*parameter\(", entry)
+    assert f"s32[{block},{solved['capacity']}]" in " ".join(params), params
+    assert not any(f"[{n_padded}," in s or s.endswith(f"[{n_padded}]") for s in params), params
+
+
+def _scene(bonds="gather"):
+    p = gpd.geometry.grid([0, 0], [0.005, 0.004], 1e-3)
+    dirichlet = [gpd.scene.Dirichlet(np.flatnonzero(np.asarray(p.x)[:, 0] < 1e-3))]
+    load = [gpd.scene.BodyForce(np.flatnonzero(np.asarray(p.x)[:, 0] > 4e-3), jnp.array([1e6, 0.0]))]
+    return gpd.Scene(p, gpd.stencil.build_bonds(p, 2.2e-3, path=bonds), gpd.BondBased(E=2e11), 2e-3,
+                     dirichlet=dirichlet, loads=load, sets={"left": np.arange(4)})
+
+
+def test_partition_pads_the_particle_axis_with_fixed_bondless_ghosts():
+    scene = _scene()
+    n = scene.particles.n  # 20
+    mesh = Mesh(np.array(jax.devices()[:1]), ("x",))
+    padded = partition(scene, mesh, multiple=8)
+    m = padded.particles.n
+    assert (n, m) == (20, 24)
+    b = padded.bonds
+    assert b.index.shape == (m, scene.bonds.capacity)
+    index = np.asarray(b.index)
+    # the scene's bonds keep their neighbours; their empty slots and the ghosts' hold the sentinel N'
+    np.testing.assert_array_equal(np.asarray(b.mask), index < m)
+    np.testing.assert_array_equal(index[:n], np.where(np.asarray(scene.bonds.mask), scene.bonds.index, m))
+    assert not np.asarray(b.mask)[n:].any()
+    assert np.all(np.asarray(b.length) > 0)
+    assert np.all(np.asarray(padded.particles.volume) > 0)
+    assert np.asarray(padded.fixed)[n:].all() and not np.asarray(padded.prescribed)[n:].any()
+    assert not np.asarray(padded.body_force)[n:].any() and not np.asarray(padded.force)[n:].any()
+    np.testing.assert_array_equal(np.asarray(padded.ghost_source)[n:], np.arange(n, m))
+    assert int(padded.sets["left"].max()) < n
+    # the ghosts' positions lie outside the body and apart from each other
+    x = np.asarray(padded.particles.x)
+    assert np.all(x[n:, 0] > x[:n, 0].max()) and len({tuple(r) for r in x[n:]}) == m - n
+    # the force on the scene's particles is the unpadded one; on the ghosts 0
+    u = 1e-6 * jax.random.normal(jax.random.PRNGKey(0), (m, 2))
+    force = eqx.filter_jit(gpd.internal_force)
+    f = force(u, padded)
+    np.testing.assert_allclose(f[:n], force(u[:n], scene), rtol=1e-12, atol=0)
+    assert not np.asarray(f[n:]).any()
+    # every array of the particle axis is sharded along the mesh axis, the others replicated
+    assert b.index.sharding.spec == jax.sharding.PartitionSpec("x")
+    assert padded.material.E.sharding.spec == jax.sharding.PartitionSpec()
+
+
+def test_partition_keeps_the_in_jit_checks():
+    """A non-finite modulus swapped into the partitioned scene under jit trips the solver's
+    eqx.error_if check of the state."""
+    scene = partition(_scene(), Mesh(np.array(jax.devices()[:1]), ("x",)), multiple=8)
+    run = eqx.filter_jit(lambda s, E: gpd.solve(eqx.tree_at(lambda s: s.material.E, s, E), "relaxation",
+                                                max_steps=20, chunk=10).u)
+    with pytest.raises(Exception, match="the relaxation blew up"):
+        jax.block_until_ready(run(scene, jnp.nan))
+
+
+def test_partition_rejects_what_it_cannot_partition():
+    mesh = Mesh(np.array(jax.devices()[:1]), ("x",))
+    with pytest.raises(ValueError, match=r"scene.bonds must be a NeighbourList \(bonds='gather'\) for partition; got "):
+        partition(_scene("stencil"), mesh)
+    with pytest.raises(TypeError, match="mesh must be a jax.sharding.Mesh; got int"):
+        partition(_scene(), 4)
+    with pytest.raises(ValueError, match=r"axis must be one of the mesh's axes \('x',\); got 'y'"):
+        partition(_scene(), mesh, axis="y")
+    with pytest.raises(ValueError, match="multiple must be a positive integer; got 0"):
+        partition(_scene(), mesh, multiple=0)
+    with pytest.raises(TypeError, match="scene must be a gpd_jax.Scene; got str"):
+        partition("plate", mesh)
