@@ -1,7 +1,7 @@
 """Several devices: halo bytes, time per step, memory per particle per device, and a projection
 to a 3-D scene of 10^8 particles on 8 GPUs.
 
-    PYTHONPATH=$PWD python benchmarks/sharding.py [--repeat 5] [--steps 50]
+    PYTHONPATH=$PWD python benchmarks/sharding.py [--repeat 5] [--steps 50] [--gather-only]
 
 The measurements run in a subprocess started with eight forced CPU devices
 (``XLA_FLAGS=--xla_force_host_platform_device_count=8``; the device count of a JAX process is
@@ -30,6 +30,12 @@ overhead of the slabs and their exchanges, not a speed-up.
 4. The projection of one Verlet step of a 3-D bond-based scene of 10^8 particles (δ = 3Δx,
    K = 122 bond slots per node) on 8 GPUs of 80 GB, from stated bandwidths (the dict
    ``ASSUMED``) and the counts above; and whether its arrays fit in 80 GB per GPU.
+5. Both bond paths of the plate with a hole (``--plate-dx``) on one device and sharded on 1, 2,
+   4 devices: the grid stencil's slabs and the neighbour list's particle blocks through
+   ``gpd.distributed.shard``, and XLA's automatic partitioning of the gather path
+   (``gpd_jax._xla_partition.partition``, where that module exists): time per force evaluation
+   and per Verlet step, the bytes of the compiled force's collectives, and the blocks' size and
+   halo rows. ``--gather-only`` measures this table alone and replaces it in ``--out``.
 
 Writes benchmarks/results/sharding.json. Timings on a shared machine are noisy.
 """
@@ -100,7 +106,8 @@ def _collectives(hlo: str) -> dict:
     """Bytes of the operands of the collective-permutes and all-reduces of a compiled program
     (each instruction's result shape; its source-target pairs for the permutes)."""
     sizes = {"f64": 8, "f32": 4, "s32": 4, "pred": 1}
-    out = {"collective_permute_bytes": 0, "collective_permutes": 0, "all_reduce_bytes": 0, "all_gathers": 0}
+    out = {"collective_permute_bytes": 0, "collective_permutes": 0, "all_reduce_bytes": 0, "all_gathers": 0,
+           "all_gather_bytes": 0}
     for line in hlo.splitlines():
         if "=" not in line:
             continue
@@ -126,6 +133,7 @@ def _collectives(hlo: str) -> dict:
             out["all_reduce_bytes"] += nbytes
         else:
             out["all_gathers"] += 1
+            out["all_gather_bytes"] += nbytes
     return out
 
 
@@ -168,6 +176,8 @@ def worker(args) -> dict:
 
     if args.verlet_only:
         return _verlet(args)
+    if args.gather_only:
+        return _gather(args)
     grid_force = eqx.filter_jit(lambda sf, g: sf.grid_force(g))
     particle_force = eqx.filter_jit(lambda sf, u: sf(u))
     single = eqx.filter_jit(gpd.internal_force)
@@ -204,7 +214,7 @@ def worker(args) -> dict:
                 print(f"{dim}-D {grid} P={p}: permute {row['grid_layout']['collective_permute_bytes']} B "
                       f"(analytic {row['analytic']['total']}), all-reduce {row['particle_layout']['all_reduce_bytes']} B",
                       file=sys.stderr, flush=True)
-    return {"rows": rows, "memory": memory, **_verlet(args)}
+    return {"rows": rows, "memory": memory, **_verlet(args), **_gather(args)}
 
 
 def _verlet(args) -> dict:
@@ -242,6 +252,93 @@ def _verlet(args) -> dict:
     on4 = gpd.solve(gpd.distributed.shard(plate, mesh), "verlet", dt=dt, steps=args.steps, progress=False).u
     check = float(jnp.max(jnp.abs(on4 - base)) / jnp.max(jnp.abs(base)))
     return {"verlet": verlet, "verlet_rel_diff_4": check, "plate_dx": args.plate_dx, "devices": jax.device_count(),
+            "jax": jax.__version__}
+
+
+def _step_s(scene, dt, steps, repeat):
+    """Wall and process CPU time per Verlet step: the minima of ``repeat`` runs of S and 2S
+    steps, their difference over S (the solve's set-up left out)."""
+    import jax
+
+    import gpd_jax as gpd
+
+    wall, cpu = {}, {}
+    for s in (steps, 2 * steps):
+        jax.block_until_ready(gpd.solve(scene, "verlet", dt=dt, steps=s, progress=False).u)  # compile
+        runs = []
+        for _ in range(repeat):
+            t0, c0 = time.perf_counter(), time.process_time()
+            jax.block_until_ready(gpd.solve(scene, "verlet", dt=dt, steps=s, progress=False).u)
+            runs.append((time.perf_counter() - t0, time.process_time() - c0))
+        wall[s], cpu[s] = min(r[0] for r in runs), min(r[1] for r in runs)
+    return (wall[2 * steps] - wall[steps]) / steps, (cpu[2 * steps] - cpu[steps]) / steps
+
+
+def _gather(args) -> dict:
+    """The plate with a hole on both bond paths, on one device and sharded on 1, 2, 4 devices:
+    the grid stencil's slabs and the neighbour list's particle blocks (``shard``), and, where
+    :mod:`gpd_jax._xla_partition` exists, XLA's automatic partitioning of the gather path
+    (``partition``: every particle-axis array sharded, GSPMD's collectives). Per layout: time per
+    force evaluation (the compiled ``internal_force`` with the bond data given, median of
+    ``--repeat``), per Verlet step
+    (as :func:`_verlet`), the collectives of the compiled force, and for the blocks their size
+    and halo rows (the bytes of one force's exchange: 2 (P − 1) H (d + 1) 8)."""
+    import equinox as eqx
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+    from jax.sharding import Mesh, NamedSharding
+    from jax.sharding import PartitionSpec as P
+
+    import gpd_jax as gpd
+
+    sys.path.insert(0, str(Path(__file__).parent))
+    from _timing import timed
+
+    try:
+        from gpd_jax._xla_partition import partition
+    except ImportError:  # the automatic partitioning is timed where the module exists
+        partition = None
+    rows = []
+    for bonds in ("stencil", "gather"):
+        plate = gpd.scenes.plate_with_hole(dx=args.plate_dx, bonds=bonds)
+        n, d = plate.particles.x.shape
+        u = 1e-6 * jax.random.normal(jax.random.PRNGKey(0), (n, d))
+        dt = 0.5 * float(gpd.stable_time_step(plate))
+        ref = None
+        variants = [("one device", 1, None)] + [("shard", p, "shard") for p in TIMED]
+        if bonds == "gather" and partition is not None:
+            variants += [("xla partition", p, "xla") for p in TIMED]
+        for layout, p, how in variants:
+            mesh = Mesh(np.array(jax.devices()[:p]), ("x",))
+            scene = {None: plate, "shard": lambda: gpd.distributed.shard(plate, mesh),  # noqa: B023
+                     "xla": lambda: partition(plate, mesh)}[how]  # noqa: B023
+            scene = scene if how is None else scene()
+            m = int(scene.particles.x.shape[0])
+            w = u if m == n else jnp.zeros((m, d), u.dtype).at[:n].set(u)
+            if how == "xla":  # the solver state follows the particle blocks
+                w = jax.device_put(w, NamedSharding(mesh, P("x")))
+            # the force with the bond data given (computed once, as the solvers do), the scene's
+            # arrays passed in (not embedded as constants)
+            arrays, static = eqx.partition(scene, eqx.is_array)
+            data = eqx.filter_jit(lambda s: s.material.bond_data(s))(scene)
+            compiled = jax.jit(lambda v, a, c: gpd.internal_force(v, eqx.combine(a, static), c)  # noqa: B023
+                               ).lower(w, arrays, data).compile()
+            f = compiled(w, arrays, data)[:n]
+            ref = f if ref is None else ref
+            _, force_s = timed(compiled, w, arrays, data, repeat=args.repeat)
+            step_s, cpu_step_s = _step_s(scene, dt, args.steps, args.repeat)
+            row = {"bonds": bonds, "layout": layout, "shards": p, "particles": n, "rows": m,
+                   "bonds_count": int(plate.bonds.n_bonds), "force_s": force_s, "step_s": step_s,
+                   "cpu_step_s": cpu_step_s, "rel_diff": float(jnp.max(jnp.abs(f - ref)) / jnp.max(jnp.abs(ref))),
+                   "collectives": _collectives(compiled.as_text())}
+            if isinstance(scene.bonds, gpd.distributed.ShardedNeighbours):
+                b = scene.bonds
+                row.update(block=b.block, halo_rows=b.halo, halo_bytes=2 * (p - 1) * b.halo * (d + 1) * 8)
+            rows.append(row)
+            print(f"{bonds} {layout} P={p}: force {1e3 * force_s:.3f} ms, Verlet step {1e3 * step_s:.3f} ms, "
+                  f"{row['collectives']}", file=sys.stderr, flush=True)
+    return {"gather": {"plate_dx": args.plate_dx, "xla_partition": partition is not None, "rows": rows},
             "jax": jax.__version__}
 
 
@@ -302,6 +399,8 @@ def main(argv=None):
     parser.add_argument("--plate-dx", type=float, default=1e-3)
     parser.add_argument("--verlet-only", action="store_true",
                         help="measure the Verlet rows only and replace them in --out (the other rows kept)")
+    parser.add_argument("--gather-only", action="store_true",
+                        help="measure the plate's rows on both bond paths only (the 'gather' table) and replace them in --out")
     parser.add_argument("--project", action="store_true",
                         help="recompute the projection (ASSUMED) from the measurements already in --out, measuring nothing")
     parser.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
@@ -320,23 +419,29 @@ def main(argv=None):
            "GPD_JAX_COMPILATION_CACHE": "0", "PYTHONPATH": str(Path(__file__).resolve().parents[1])}
     t0 = time.perf_counter()
     cmd = [sys.executable, __file__, "--worker", "--repeat", str(args.repeat), "--steps", str(args.steps),
-           "--plate-dx", str(args.plate_dx)] + (["--verlet-only"] if args.verlet_only else [])
+           "--plate-dx", str(args.plate_dx)] + (["--verlet-only"] if args.verlet_only else []) + (
+           ["--gather-only"] if args.gather_only else [])
     done = subprocess.run(cmd, env=env, stdout=subprocess.PIPE, text=True)
     if done.returncode:
         return done.returncode
     measured = json.loads(done.stdout.strip().splitlines()[-1])
     command = "python benchmarks/sharding.py " + " ".join(sys.argv[1:] if argv is None else argv)
     commands = {"command": command}
-    if args.verlet_only:
+    if args.verlet_only or args.gather_only:
         old = json.loads(Path(args.out).read_text())
-        commands = {"command": old["meta"]["command"], "command_verlet": command}
+        commands = {**old["meta"], "command_verlet" if args.verlet_only else "command_gather": command}
         measured = {**{k: v for k, v in old.items() if k not in ("meta", "halo", "projection")}, **measured}
+    load = {"load_average": list(os.getloadavg()), "wall_s": time.perf_counter() - t0}
+    if args.gather_only:  # the other rows keep their run's load; this run's is the gather table's
+        load = {"load_average": old["meta"]["load_average"], "wall_s": old["meta"]["wall_s"],
+                "load_average_gather": load["load_average"], "wall_s_gather": load["wall_s"]}
+    commands = {k: commands[k] for k in ("command", "command_verlet", "command_gather") if k in commands}
     halo = [{"dim": len(g), "grid": list(g), "shards": p, **halo_bytes(g, p)} for dim, grids in GRIDS.items()
             for g in grids for p in SHARDS]
     for r in measured["rows"]:
         r["hlo_matches_analytic"] = r["grid_layout"]["collective_permute_bytes"] == r["analytic"]["total"]
     out = {"meta": {**commands, "forced_cpu_devices": 8, "cpu_count": os.cpu_count(), "platform": platform.platform(),
-                    "jax": measured["jax"], "load_average": list(os.getloadavg()), "wall_s": time.perf_counter() - t0,
+                    "jax": measured["jax"], **load,
                     "note": "the forced CPU devices share the machine's cores (2 here, shared with other jobs): the "
                             "times show the overhead of the slabs and their exchanges, not a speed-up"},
            "halo": halo, **measured, "projection": projection(measured)}
@@ -356,6 +461,14 @@ def _print(out: dict) -> None:
               f"{1e3 * r.get('grid_force_s', float('nan')):>11.3f} {1e3 * r.get('particle_force_s', float('nan')):>15.3f}")
     for r in measured["verlet"]:
         print(f"Verlet step, plate with a hole ({r['particles']} particles), P = {r['shards']}: {1e3 * r['step_s']:.3f} ms")
+    if "gather" in out:
+        print(f"{'bonds':>8} {'layout':>14} {'P':>2} {'force [ms]':>10} {'Verlet step [ms]':>16} {'permute B':>10} "
+              f"{'all-reduce B':>12} {'all-gather B':>12} {'rel. diff':>9}")
+        for r in out["gather"]["rows"]:
+            c = r["collectives"]
+            print(f"{r['bonds']:>8} {r['layout']:>14} {r['shards']:>2} {1e3 * r['force_s']:>10.3f} {1e3 * r['step_s']:>16.3f} "
+                  f"{c['collective_permute_bytes']:>10} {c['all_reduce_bytes']:>12} {c.get('all_gather_bytes', 0):>12} "
+                  f"{r['rel_diff']:>9.1e}")
     pr = out["projection"]
     for t in pr["terms"]:
         print(f"10^8 particles on 8 GPUs, {t['network']}: compute {1e3 * t['compute_s']:.1f} ms (>= {1e3 * t['compute_min_s']:.1f}), "

@@ -413,7 +413,31 @@ def sharding(d):
                f"layout with replicated (N, d) vectors {m['particle_layout_GB']:.1f} GB "
                f"({'fits' if m['fits_particle_layout'] else 'does not fit'}); the scene of `shard()`, whose bond data "
                f"(K, N) is replicated, {m['shard_scene_GB']:.0f} GB ({'fits' if m['fits_shard_scene'] else 'does not fit'}).")
+    if "gather" in d:
+        out.append(_sharding_gather(d))
     return "\n".join(out)
+
+
+def _sharding_gather(d):
+    g = d["gather"]
+    meta = d["meta"]
+    load = meta.get("load_average_gather", meta["load_average"])
+    rows = [[r["bonds"], r["layout"], r["shards"], f"{r['rows']:,}", r.get("block", "–"), r.get("halo_rows", "–"),
+             ms(r["force_s"]), ms(r["step_s"]), ms(r["cpu_step_s"]), f"{r['collectives']['collective_permute_bytes']:,}",
+             f"{r['collectives']['all_reduce_bytes']:,}", f"{r['collectives'].get('all_gather_bytes', 0):,}",
+             f"{r['rel_diff']:.1e}"] for r in g["rows"]]
+    xla = ("XLA's automatic partitioning of the gather path (`gpd_jax._xla_partition.partition`: every particle-axis "
+           "array sharded, the particle count padded to a multiple of P, GSPMD's collectives)" if g["xla_partition"]
+           else "XLA's automatic partitioning: not measured (no `gpd_jax._xla_partition` in this run)")
+    return (f"\n**Both bond paths sharded**: the plate with a hole (Δx = {1e3 * g['plate_dx']:g} mm, "
+            f"{g['rows'][0]['particles']:,} particles) on one device, through `shard()` (the stencil's slabs; the "
+            f"neighbour list's particle blocks sorted along x, B particles each, H rows per halo), and {xla}; "
+            f"`{meta.get('command_gather', meta['command'])}`, load average {load[0]:.1f} on {meta['cpu_count']} cores. "
+            "Bytes of the collectives of the compiled force (the permutes over all their device pairs); the "
+            "relative difference of the force from the first row of its bond path. Forced CPU devices share "
+            "the cores: the times show the overhead of each layout, not a speed-up.\n\n"
+            + table(["bonds", "layout", "P", "rows", "B", "H", "force", "Verlet step", "step, CPU time",
+                     "collective-permute [B]", "all-reduce [B]", "all-gather [B]", "rel. diff"], rows))
 
 
 def _by_grid(rows):
