@@ -35,13 +35,15 @@ what is not:
 - sharded: the O(N K) work of every force evaluation (each device sums its slab's or block's
   bonds; the bond quantities (K, G) or (N, K) enter replicated and each device reads only its
   slab's nodes or its block's rows of them);
-  communication per force: one halo exchange of 2 × reach planes per pair sum (one for the
-  bond-based force, three for LPS), and one all-reduce (``psum``) of the particles' forces,
-  (N, d), which assembles the result in the particle layout the solvers carry;
+  communication per force: one halo exchange of 2 × reach planes (2 × H rows of a block) per
+  pair sum (one for the bond-based force, three for LPS), and one all-reduce (``psum``) of the
+  particles' forces, (N, d), which assembles the result in the particle layout the solvers
+  carry;
 - replicated on every device: the particle-layout vectors of the solvers (the Krylov vectors
   and their dot products, the relaxation's norms, Verlet's updates: O(N) work, no collectives),
   the bond data, the Jacobi diagonal and the multigrid preconditioner, and the damage model's
-  bond history and survival (K, G), all computed by the stencil's own code on every device.
+  bond history and survival (K, G) or (N, K), all computed by the stencil's or the list's own
+  code on every device.
   The particle arrays stay in the particle layout (N, ...) because a
   :class:`~jax.sharding.NamedSharding` of the particle axis needs N to be a multiple of the
   device count, which a scene's particle count is not in general.
@@ -588,11 +590,17 @@ class ShardedNeighbours(NeighbourList):
         return run((self.own, self.local, self.send_up, self.send_down), shared, points, bond)
 
     def _rows(self, b, own):
-        """A bond quantity (N, K, ...) at the block's particles (B, K, ...); one that broadcasts
-        over the particles as it is."""
+        """A point function (N, ...) or bond quantity (N, K, ...) at the block's particles
+        (B, ...); one that broadcasts over the particles as it is. The padding rows (own = N)
+        repeat the last particle's values, so that every value they see stays finite (their
+        bonds are masked off and their sums dropped)."""
         if jnp.ndim(b) >= 1 and jnp.shape(b)[0] == self.n and self.n > 1:
-            return jnp.take(b, own, axis=0, mode="fill", fill_value=0)
+            return jnp.take(b, jnp.minimum(own, self.n - 1), axis=0)
         return b
+
+    def _mask(self, mask, own):
+        """The bond mask at the block's particles (B, K): False on the padding rows."""
+        return jnp.take(mask, own, axis=0, mode="fill", fill_value=False)
 
     def _extend(self, w, up, down):
         """The block's rows w (B, C) with the rows the blocks before and after it send
@@ -621,12 +629,11 @@ class ShardedNeighbours(NeighbourList):
         def local(tables, shared, points, c):
             own, index, up, down = tables
             (mask, xi), (u, v) = shared, points
-            w = jnp.concatenate([jnp.take(u, own, axis=0, mode="fill", fill_value=0),
-                                 jnp.take(v, own, mode="fill", fill_value=0)[:, None].astype(u.dtype)], axis=1)
+            w = jnp.concatenate([self._rows(u, own), self._rows(v, own)[:, None].astype(u.dtype)], axis=1)
             ext = self._extend(w, up, down)
             xi = [self._rows(x, own) for x in xi]
             e = sum(xi[a] * (ext[:, a][index] - w[:, a, None]) for a in range(d))
-            e = e * jnp.where(self._rows(mask, own), self._rows(c, own), 0.0) * ext[:, d][index].astype(v.dtype)
+            e = e * jnp.where(self._mask(mask, own), self._rows(c, own), 0.0) * ext[:, d][index].astype(v.dtype)
             return self._to_particles(jnp.stack(fused_sum(e * xi[a] for a in range(d)), -1), own)
 
         return self._run(local, (self.mask, xi), (u, v), c)
@@ -642,8 +649,9 @@ class ShardedNeighbours(NeighbourList):
 
         def local(tables, shared, leaves, bond_data):
             own, index, up, down = tables
-            mask, xi, length = (self._rows(b, own) for b in shared)
-            rows = [jnp.take(f, own, axis=0, mode="fill", fill_value=0) for f in leaves]
+            mask, xi, length = shared
+            mask, xi, length = self._mask(mask, own), self._rows(xi, own), self._rows(length, own)
+            rows = [self._rows(f, own) for f in leaves]
             w = jnp.concatenate([r.reshape(r.shape[0], -1).astype(dtype) for r in rows], axis=1)  # one exchange
             far = self._extend(w, up, down)[index]
 

@@ -104,6 +104,13 @@ f = jax.jit(lambda u: gpd.internal_force(u, sharded))
 out["lps"] = rel(f(w), f_ref)
 hlo = f.lower(w).compile().as_text()
 out["lps_permutes"] = hlo.count("collective-permute-start") or hlo.count("collective-permute(")
+# on 3 devices the last block is padded (148 = 3 x 50 - 2): the force and its gradient in u stay
+# those of one device (the padding rows see finite values, their bonds masked off)
+x = jax.random.normal(jax.random.PRNGKey(1), w.shape)
+grad = eqx.filter_jit(lambda s, u: jax.grad(lambda u: jnp.sum(x * gpd.internal_force(u, s)))(u))
+three = gpd.distributed.shard(lps, mesh(3))
+out["lps_3"] = max(rel(force(w, three), f_ref), rel(grad(three, w), grad(lps, w)))
+out["padding_3"] = 3 * three.bonds.block - lps.particles.n
 
 # 7 particles in a row, bonds to 3 on each side: 4 blocks of 2 would reach two blocks on, 3 of 3 do not
 x = np.stack([np.arange(7.0), np.zeros(7)], 1)
@@ -152,6 +159,7 @@ def test_the_halo_carries_the_neighbouring_blocks(solved):
 @pytest.mark.slow
 def test_the_sharded_gather_lps_force_equals_the_single_device_one(solved):
     assert solved["lps"] <= 1e-12
+    assert solved["padding_3"] == 2 and solved["lps_3"] <= 1e-12  # with a padded block, and d/du
     assert solved["lps_permutes"] == 6  # three halo exchanges, each both ways
 
 
@@ -175,7 +183,7 @@ def _cloud():
     return gpd.Particles(x, np.ones(len(x)), 1.0)
 
 
-@pytest.mark.parametrize("p", [1, 2, 3])
+@pytest.mark.parametrize("p", [1, 2, 3])  # 30 particles: blocks of 30, 15, 10
 def test_every_block_rebuilds_its_neighbour_table_from_its_halos(p):
     bonds = gpd.neighbours.build(_cloud(), 2.2)
     index = np.asarray(bonds.index)
@@ -193,6 +201,17 @@ def test_every_block_rebuilds_its_neighbour_table_from_its_halos(p):
                               pad[q + 1][down[q + 1]] if q < p - 1 else none, [n]])
         mine = own[q] < n
         np.testing.assert_array_equal(ext[lay.local.reshape(p, b, -1)[q][mine]], index[own[q][mine]])
+
+
+def test_a_padded_last_block_rebuilds_its_table_too():
+    p = gpd.Particles(np.asarray(_cloud().x)[:-1], np.ones(29), 1.0)  # 29 particles: blocks of 15, 14 + 1 padding
+    bonds = gpd.neighbours.build(p, 2.2)
+    index = np.asarray(bonds.index)
+    lay = _blocks(index, np.asarray(p.x)[:, 0], 2)
+    own, local = lay.own.reshape(2, -1), lay.local.reshape(2, lay.size, -1)
+    assert lay.size == 15 and own[1, -1] == 29 and np.all(local[1, -1] == lay.size + 2 * lay.halo)
+    ext = np.concatenate([own[1], np.append(own[0], 29)[lay.up.reshape(2, -1)[0]], np.full(lay.halo, 29), [29]])
+    np.testing.assert_array_equal(ext[local[1, :-1]], index[own[1, :-1]])
 
 
 def test_blocks_thinner_than_the_horizon_are_not_laid_out():
