@@ -1,10 +1,16 @@
 """The sharded grid stencil against one device, on forced CPU devices: the force of
-``sharded_force`` on 1, 2 and 4, and the solves of a scene sharded by ``shard`` on 4 (static,
-relaxation, Verlet with damage, a gradient through the static solve; the LPS force).
+``sharded_force`` on 1, 2 and 4 devices, the LPS force of a scene sharded by ``shard`` on 4, and
+the solves of the sharded plate on 1, 2 and 4 (static, d(Σu)/dE through it, relaxation, Verlet
+with damage), each against the unsharded scene.
 
 The device count of a JAX process is fixed when JAX starts, so the checks run in subprocesses
-started with ``XLA_FLAGS=--xla_force_host_platform_device_count=4``; each prints one JSON line
-that the tests read.
+started with ``XLA_FLAGS=--xla_force_host_platform_device_count=4``. Three of them start
+together and each prints one JSON line that the tests read: the forces (:data:`SCRIPT`), the
+unsharded solves with those on one device, and those on two and four devices (:data:`SOLVES`);
+the solutions come back as arrays and are compared here. Compilation dominates their time
+(every solve compiles anew on every mesh), so the subprocesses compile with XLA's backend
+optimisation level 0 (``--xla_backend_optimization_level=0``: no LLVM optimisation passes,
+IEEE arithmetic as at the default level) and each solve is one compiled program.
 """
 
 import json
@@ -51,8 +57,6 @@ def rel(a, b):
 
 data_of = eqx.filter_jit(lambda s: s.material.bond_data(s))
 force = eqx.filter_jit(gpd.internal_force)
-apply = eqx.filter_jit(lambda sf, u: sf(u))
-on_grid = eqx.filter_jit(lambda sf, u: sf.from_grid(sf.grid_force(sf.to_grid(u))))
 
 def grad_E(scene, u, w, mesh):
     # a scalar of the force differentiated in the Young's modulus (through the bond data); the
@@ -78,15 +82,17 @@ for name, scene in (("plate", plate()), ("box", box())):
     for p in (1, 2, 4):
         mesh = Mesh(np.array(jax.devices()[:p]), ("x",))
         sf = gpd.distributed.sharded_force(scene, mesh, data)
-        row["force"][p] = rel(apply(sf, u), ref)
+        # one compiled program per layout, run and read: the force and its HLO
+        run = jax.jit(lambda v, sf=sf: sf(v)).lower(u).compile()
+        row["force"][p] = rel(run(u), ref)
         if p > 1:
             row["grad_u"][p] = rel(grad_u(sf, u, w), gu_ref)
         if p == 4:
-            row["grid"][p] = rel(on_grid(sf, u), ref)
+            run_grid = jax.jit(lambda g, sf=sf: sf.grid_force(g)).lower(sf.to_grid(u)).compile()
+            row["grid"][p] = rel(sf.from_grid(run_grid(sf.to_grid(u))), ref)
             row["grad_E"][p] = abs(grad_E(scene, u, w, mesh) - gE_ref) / abs(gE_ref)
-    # the compiled programs on 4 devices: the particle layout and the grid layout
-    row["hlo"] = jax.jit(lambda v: sf(v)).lower(u).compile().as_text()
-    row["hlo_grid"] = jax.jit(lambda v: sf.grid_force(v)).lower(sf.to_grid(u)).compile().as_text()
+            # the compiled programs on 4 devices: the particle layout and the grid layout
+            row["hlo"], row["hlo_grid"] = run.as_text(), run_grid.as_text()
     row["grid_shape"] = list(sf.grid) + [u.shape[1]]
     out[name] = row
     print(name, {k: row[k] for k in ("force", "grid", "grad_u", "grad_E")}, file=sys.stderr, flush=True)
@@ -97,6 +103,16 @@ try:
     gpd.distributed.sharded_force(thin, Mesh(np.array(jax.devices()), ("x",)))
 except ValueError as e:
     out["thin"] = str(e)
+# a scene sharded by shard with the LPS model: three pair sums per force (dilatation,
+# deviatoric sum, force state), each with its halo exchange, on 4 devices
+lps = gpd.scenes.plate_with_hole(dx=1e-3, side=0.012, radius=0.003, model="lps", bonds="stencil")
+w = 1e-6 * jax.random.normal(jax.random.PRNGKey(0), lps.particles.x.shape)
+f_ref = jax.jit(lambda u: gpd.internal_force(u, lps))(w)
+sharded = gpd.distributed.shard(lps, Mesh(np.array(jax.devices()), ("x",)))
+f = jax.jit(lambda u: gpd.internal_force(u, sharded)).lower(w).compile()
+out["lps"] = rel(f(w), f_ref)
+hlo = f.as_text()
+out["lps_permutes"] = hlo.count("collective-permute-start") or hlo.count("collective-permute(")
 print(json.dumps(out))
 """
 
@@ -112,89 +128,83 @@ import numpy as np
 from jax.sharding import Mesh
 import gpd_jax as gpd
 
-def rel(a, b):
-    return float(jnp.max(jnp.abs(a - b)) / jnp.max(jnp.abs(b)))
-
-def mesh(p):
-    return Mesh(np.array(jax.devices()[:p]), ("x",))
-
-def static(scene, grad):
-    # the static solve and d(Σu)/dE through it (implicit function theorem, custom_linear_solve)
+@eqx.filter_jit
+def static(scene):
+    # the static solve and d(Σu)/dE through it (implicit function theorem, custom_linear_solve),
+    # one compiled program for both
     def total(E):
         u = gpd.solve(eqx.tree_at(lambda s: s.material.E, scene, E), "static", rtol=1e-12).u
         return jnp.sum(u), u
-    if not grad:
-        return total(scene.material.E)[1], None
     (_, u), g = jax.value_and_grad(total, has_aux=True)(scene.material.E)
-    return u, float(g)
+    return u, g
 
 def relax(scene):
-    # a fixed number of relaxation steps (rtol out of reach), so both runs take the same iterations
+    # a fixed number of relaxation steps (rtol out of reach), so every run takes the same iterations
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)
-        sol = gpd.solve(scene, "relaxation", rtol=1e-15, max_steps=400, chunk=200)
-    return sol.u, int(sol.iterations)
+        return gpd.solve(scene, "relaxation", rtol=1e-15, max_steps=400, chunk=200)
 
-def verlet(scene):
-    sol = gpd.solve(scene, "verlet", steps=40)
-    return sol.u, sol.damage
-
-out = {"devices": jax.device_count()}
 # the plate with a hole: Δx = 1 mm, side 12 mm, hole radius 3 mm, m = 3 (reach 3), mirror clamp
-# (ghosts, BiCGStab); a 12 x 15 grid, 12 planes along x: slabs of 6 and 3 planes
+# (ghosts, BiCGStab); a 12 x 15 grid, 12 planes along x: slabs of 12, 6 and 3 planes
 plate = gpd.scenes.plate_with_hole(dx=1e-3, side=0.012, radius=0.003, bonds="stencil")
-u_ref, g_ref = static(plate, True)
-r_ref, it_ref = relax(plate)
-# on 4 devices (each compile of a solve costs tens of seconds: the force itself is checked on 1,
-# 2 and 4 devices by the script above)
-sharded = gpd.distributed.shard(plate, mesh(4))
-u, g = static(sharded, True)
-r, it = relax(sharded)
-out["static"], out["grad_E"] = {4: rel(u, u_ref)}, {4: abs(g - g_ref) / abs(g_ref)}
-out["relaxation"] = {4: rel(r, r_ref) if it == it_ref else float("inf")}
-print(out["static"], out["grad_E"], out["relaxation"], file=sys.stderr, flush=True)
-# the compiled sharded force: halo exchanges, no gather of u
-hlo = jax.jit(lambda u: gpd.internal_force(u, sharded)).lower(u_ref).compile().as_text()
-out["hlo"] = {"permutes": hlo.count("collective-permute-start") or hlo.count("collective-permute("),
-              "all_gather": "all-gather" in hlo}
-
-# Verlet with damage: a centre-cracked plate (12 x 18 grid) pulled apart by its grips, bonds breaking
+# Verlet with damage: a centre-cracked plate (12 x 18 grid) pulled apart by its grips, bonds
+# breaking; 36 = 6² steps, checkpointed chunks of 6 with no remainder (one scan body to compile)
 crack = gpd.scenes.centre_crack(0.003, width=0.012, height=0.012, dx=1e-3, strain=0.02, bonds="stencil")
-v_ref, phi_ref = verlet(crack)
-out["damaged"] = int(jnp.sum(phi_ref > 0.05))
-v, phi = verlet(gpd.distributed.shard(crack, mesh(4)))
-out["verlet_damage"] = {4: max(rel(v, v_ref), float(jnp.max(jnp.abs(phi - phi_ref))))}
-print(out["damaged"], out["verlet_damage"], file=sys.stderr, flush=True)
-
-# LPS: three pair sums per force (dilatation, deviatoric sum, force state), each with its halo
-lps = gpd.scenes.plate_with_hole(dx=1e-3, side=0.012, radius=0.003, model="lps", bonds="stencil")
-w = 1e-6 * jax.random.normal(jax.random.PRNGKey(0), lps.particles.x.shape)
-f_ref = jax.jit(lambda u: gpd.internal_force(u, lps))(w)
-sharded = gpd.distributed.shard(lps, mesh(4))
-f = jax.jit(lambda u: gpd.internal_force(u, sharded))
-out["lps"] = rel(f(w), f_ref)
-hlo = f.lower(w).compile().as_text()
-out["lps_permutes"] = hlo.count("collective-permute-start") or hlo.count("collective-permute(")
+out = {"devices": jax.device_count(), "solves": {}}
+for p in map(int, sys.argv[1].split(",")):  # device counts; 0: the unsharded scene
+    mesh = Mesh(np.array(jax.devices()[:p]), ("x",))
+    scene, cracked = (plate, crack) if p == 0 else (gpd.distributed.shard(plate, mesh), gpd.distributed.shard(crack, mesh))
+    u, g = static(scene)
+    relaxed = relax(scene)
+    dynamic = gpd.solve(cracked, "verlet", steps=36)
+    out["solves"][p] = {"static": np.asarray(u).tolist(), "grad_E": float(g), "relaxation": np.asarray(relaxed.u).tolist(),
+                        "iterations": int(relaxed.iterations), "verlet": np.asarray(dynamic.u).tolist(),
+                        "damage": np.asarray(dynamic.damage).tolist()}
+    print(p, "devices solved", file=sys.stderr, flush=True)
+    if p == 4:
+        # the compiled sharded force: halo exchanges, no gather of u
+        hlo = jax.jit(lambda u: gpd.internal_force(u, scene)).lower(u).compile().as_text()
+        out["hlo"] = {"permutes": hlo.count("collective-permute-start") or hlo.count("collective-permute("),
+                      "all_gather": "all-gather" in hlo}
 print(json.dumps(out))
 """
 
+#: the subprocesses' device count, and XLA's backend optimisation level 0 (compile time)
+ENV = {"XLA_FLAGS": "--xla_force_host_platform_device_count=4 --xla_backend_optimization_level=0", "JAX_ENABLE_X64": "1",
+       "JAX_PLATFORMS": "cpu", "GPD_JAX_COMPILATION_CACHE": "0"}
 
-def _run(script: str) -> dict:
-    env = {**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=4", "JAX_ENABLE_X64": "1",
-           "JAX_PLATFORMS": "cpu", "GPD_JAX_COMPILATION_CACHE": "0"}
-    done = subprocess.run([sys.executable, "-c", script], env=env, capture_output=True, text=True, timeout=1200)
-    assert done.returncode == 0, done.stderr[-4000:]
-    return json.loads(done.stdout.strip().splitlines()[-1])
-
-
-@pytest.fixture(scope="module")
-def sharded():
-    return _run(SCRIPT)
+#: the subprocesses: a script and its arguments
+RUNS = {"forces": (SCRIPT,), "solves_0_1": (SOLVES, "0,1"), "solves_2_4": (SOLVES, "2,4")}
 
 
 @pytest.fixture(scope="module")
-def solved():
-    return _run(SOLVES)
+def runs():
+    """The JSON line of every subprocess of :data:`RUNS`, all started together."""
+    pipes = dict(stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    procs = {name: subprocess.Popen([sys.executable, "-c", *args], env={**os.environ, **ENV}, **pipes)
+             for name, args in RUNS.items()}
+    try:
+        done = {name: p.communicate(timeout=1200) for name, p in procs.items()}
+    finally:
+        for p in procs.values():
+            if p.poll() is None:
+                p.kill()
+    for name, p in procs.items():
+        assert p.returncode == 0, (name, done[name][1][-4000:])
+    return {name: json.loads(out.strip().splitlines()[-1]) for name, (out, _) in done.items()}
+
+
+@pytest.fixture(scope="module")
+def sharded(runs):
+    return runs["forces"]
+
+
+@pytest.fixture(scope="module")
+def solved(runs):
+    """The solves on 0 (unsharded), 1, 2 and 4 devices, and the HLO of the force on 4."""
+    first, second = runs["solves_0_1"], runs["solves_2_4"]
+    assert first["devices"] == second["devices"] == 4
+    return {"solves": {**first["solves"], **second["solves"]}, "hlo": second["hlo"]}
 
 
 SCENES = ("plate", "box")
@@ -260,21 +270,44 @@ def test_sharded_force_rejects_what_it_cannot_shard():
         gpd.distributed.initialize("127.0.0.1:1", num_processes=2, process_id=2)
 
 
-@pytest.mark.slow
-def test_solves_of_the_sharded_scene_equal_the_single_device_ones(solved):
-    """Static, relaxation, Verlet with damage and d(Σu)/dE on 4 devices against one device."""
-    assert solved["devices"] == 4
-    for what in ("static", "grad_E", "relaxation", "verlet_damage"):
-        assert solved[what], what
-        for p, err in solved[what].items():
-            assert err <= 1e-12, (what, p, err)
-    assert solved["damaged"] >= 10  # bonds did break: the damage path was exercised
+def _rel(a, b) -> float:
+    """max |a − b| / max |b|."""
+    a, b = np.asarray(a), np.asarray(b)
+    assert a.shape == b.shape, (a.shape, b.shape)
+    return float(np.abs(a - b).max() / np.abs(b).max())
+
+
+def solve_errors(solved: dict, devices: int) -> dict:
+    """The relative differences of the solves on ``devices`` devices from the unsharded ones:
+    the static u, d(Σu)/dE, the relaxed u, Verlet's u, and the damage (absolute; it lies in [0, 1])."""
+    ref, got = solved["solves"]["0"], solved["solves"][str(devices)]
+    assert got["iterations"] == ref["iterations"]  # the same relaxation steps
+    return {"static": _rel(got["static"], ref["static"]), "grad_E": _rel(got["grad_E"], ref["grad_E"]),
+            "relaxation": _rel(got["relaxation"], ref["relaxation"]), "verlet": _rel(got["verlet"], ref["verlet"]),
+            "damage": float(np.abs(np.subtract(got["damage"], ref["damage"])).max())}
 
 
 @pytest.mark.slow
-def test_the_sharded_lps_force_equals_the_single_device_one(solved):
-    assert solved["lps"] <= 1e-12
-    assert solved["lps_permutes"] == 6  # three halo exchanges, each both ways
+@pytest.mark.parametrize("devices", [1, 2, 4])
+def test_solves_of_the_sharded_scene_equal_the_single_device_ones(solved, devices):
+    """Static, d(Σu)/dE, relaxation and Verlet with damage on 1, 2 and 4 devices against the
+    unsharded scene (1 device: the slab code with no neighbour)."""
+    errors = solve_errors(solved, devices)
+    print(f"\n{devices} devices:", {what: f"{err:.1e}" for what, err in errors.items()})
+    for what, err in errors.items():
+        assert err <= 1e-12, (what, devices, err)
+
+
+@pytest.mark.slow
+def test_the_verlet_run_breaks_bonds(solved):
+    # the damage path was exercised: bonds broke in the unsharded run (and so in the sharded ones)
+    assert np.sum(np.asarray(solved["solves"]["0"]["damage"]) > 0.05) >= 10
+
+
+@pytest.mark.slow
+def test_the_sharded_lps_force_equals_the_single_device_one(sharded):
+    assert sharded["lps"] <= 1e-12
+    assert sharded["lps_permutes"] == 6  # three halo exchanges, each both ways
 
 
 @pytest.mark.slow
