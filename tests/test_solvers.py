@@ -62,7 +62,8 @@ def test_rigid_clamp_uses_cg_and_is_symmetric():
 
 
 def test_relaxation_not_converged_is_reported(plate):
-    sol = gpd.solve(plate, "relaxation", rtol=1e-12, max_steps=200, chunk=100)
+    with pytest.warns(RuntimeWarning, match=r"the relaxation solve stopped after \d+ iterations .* without reaching rtol"):
+        sol = gpd.solve(plate, "relaxation", rtol=1e-12, max_steps=200, chunk=100)
     assert not bool(sol.converged) and float(sol.residual) > 1e-12 and int(sol.iterations) >= 200
 
 
