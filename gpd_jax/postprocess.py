@@ -163,10 +163,13 @@ def _distance_to(points, origin):
     return np.linalg.norm(points - (a + t[:, None] * (b - a)), axis=1)
 
 
-def _patch_trace(patch, axis: int, level: float):
-    """The segment (2, 3) [m] where the parallelogram ``patch`` = (corner, edge_a, edge_b) (the
-    points of :func:`gpd_jax.damage.precrack`) crosses the plane x[axis] = ``level``; None where
-    it does not."""
+def patch_trace(patch, axis: int, level: float) -> np.ndarray | None:
+    """Where a crack's parallelogram crosses a plane: the segment (2, 3) [m] of the
+    parallelogram ``patch`` = (corner, edge_a, edge_b) (3, 3) [m] (the points of
+    :func:`gpd_jax.damage.precrack`) in the plane x[axis] = ``level`` [m] (``axis`` 0, 1 or 2);
+    its two ends coincide where the parallelogram only touches the plane at a corner; None
+    where it does not reach the plane. :func:`crack_tips` of 3-D particles measures from the
+    trace in its section (:func:`section_layer`)."""
     c, a, b = np.asarray(patch, float)
     corners = [c, c + a, c + a + b, c + b]
     points = []
@@ -186,10 +189,15 @@ def _patch_trace(patch, axis: int, level: float):
     return np.stack([points[i], points[j]])
 
 
-def _section(x, axis, plane, name="crack_tips"):
-    """The particles (indices) of the layer of a 3-D cloud nearest the plane x[axis] = ``plane``
-    (default the middle of the body along ``axis``, default the axis of least extent), the axis
-    and the layer's coordinate."""
+def section_layer(x, axis: int | None = None, plane: float | None = None, *,
+                  name: str = "section_layer") -> tuple[np.ndarray, int, float]:
+    """The layer of particles of a 3-D cloud ``x`` (N, 3) [m] nearest the plane x[axis] =
+    ``plane`` [m], the section in which :func:`crack_tips` finds the tips of 3-D particles:
+    (the indices of the layer's particles, the axis, the layer's coordinate x[axis] [m]).
+    ``axis`` defaults to the axis of least extent (a plate's thickness), ``plane`` to the middle
+    of the body along it; of two layers equally near, the lower. ``name``: the function named in
+    the error messages. Raises ValueError when ``axis`` is not 0, 1 or 2 or ``plane`` lies
+    outside the body."""
     extent = np.ptp(x, axis=0)
     if axis is None:
         axis = int(np.argmin(extent))
@@ -348,9 +356,9 @@ def _tips_in_section(x, phi, origin, *, threshold, spacing, separation, axis, pl
     """:func:`crack_tips` of 3-D particles: the 2-D tips of the section's layer, put back in 3-D."""
     if spacing is None:
         spacing = float(np.median(cKDTree(x).query(x, k=2)[0][:, 1])) if len(x) > 1 else 1.0
-    layer, axis, level = _section(x, axis, plane)
+    layer, axis, level = section_layer(x, axis, plane, name="crack_tips")
     if origin.shape == (3, 3):
-        trace = _patch_trace(origin, axis, level)
+        trace = patch_trace(origin, axis, level)
         if trace is None:
             raise ValueError(f"crack_tips: the origin's parallelogram does not cross the section x[{axis}] = {level} [m]")
         origin = trace

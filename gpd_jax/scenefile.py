@@ -852,7 +852,7 @@ def _fracture_summary(config: dict, scene, sol, times, frames) -> dict:
     origin = [first[key] for key in CRACK_KEYS[x.shape[1]]]
     tips, lengths, longest, speeds = [], [], [], []
     before, t_before = 0.0, 0.0
-    if x.shape[1] == 3 and postprocess._patch_trace(origin, *postprocess._section(x, None, None)[1:]) is None:
+    if x.shape[1] == 3 and postprocess.patch_trace(origin, *postprocess.section_layer(x)[1:]) is None:
         out["crack_note"] = "the first [[crack]] does not cross the mid-plane of the body: no crack tips"
         return out
     for t, frame in zip(times, frames):

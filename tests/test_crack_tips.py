@@ -199,3 +199,20 @@ def test_3d_bad_input(kwargs, match):
     args = dict(x=x, damage=np.zeros(len(x)), origin=np.zeros(3)) | kwargs
     with pytest.raises(ValueError, match=match):
         crack_tips(**args)
+
+
+def test_section_layer_and_patch_trace_on_a_known_geometry():
+    from gpd_jax.postprocess import patch_trace, section_layer
+
+    # a 4 x 3 x 5 grid of unit spacing: the thinnest axis is 1 (extent 2), its middle layer y = 1
+    x = np.stack(np.meshgrid(np.arange(4.0), np.arange(3.0), np.arange(5.0), indexing="ij"), -1).reshape(-1, 3)
+    layer, axis, level = section_layer(x)
+    assert (axis, level) == (1, 1.0) and len(layer) == 20 and np.all(x[layer, 1] == 1.0)
+    layer, axis, level = section_layer(x, axis=2, plane=1.6)  # the nearest layer, z = 2
+    assert (axis, level, len(layer)) == (2, 2.0, 12)
+    # a parallelogram from (0, 0, 0) spanned by (2, 0, 0) and (1, 0, 4) cut by z = 2: from (0.5, 0, 2) to (2.5, 0, 2)
+    trace = patch_trace([[0, 0, 0], [2, 0, 0], [1, 0, 4]], 2, 2.0)
+    np.testing.assert_allclose(sorted(trace.tolist()), [[0.5, 0, 2], [2.5, 0, 2]], atol=1e-15)
+    assert patch_trace([[0, 0, 0], [2, 0, 0], [1, 0, 4]], 2, 4.5) is None
+    with pytest.raises(ValueError, match=r"section_layer: plane must lie within the body along axis 0, \[0.0, 3.0\]"):
+        section_layer(x, axis=0, plane=3.5)
