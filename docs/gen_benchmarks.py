@@ -447,6 +447,28 @@ def _by_grid(rows):
     return out
 
 
+def sharding_xla(d):
+    def coll(c):
+        return f"{c['all-gather']} / {c['all-reduce']} / {c['collective-permute']}"
+
+    rows = [[r["layout"], r["shards"], f"{r['rows']:,}", f"{r['scene_bytes_per_particle']:.0f}",
+             f"{r['static_memory_per_particle']:.0f}", f"{r['verlet_memory_per_particle']:.0f}", ms(r["force_s"]),
+             ms(r["step_s"]), ms(r["cpu_step_s"]), coll(r["force_collectives"]), coll(r["static_collectives"]),
+             coll(r["verlet_collectives"]), f"{r['rel_diff']:.1e}"] for r in d["rows"]]
+    return (f"The plate with a hole on the gather path (Δx = {1e3 * d['dx']:g} mm, N = {d['particles']:,}, "
+            f"{d['bonds']:,} bonds, K = {d['capacity']}) on {d['devices']} forced CPU devices sharing the host's "
+            f"{d.get('cpus', '?')} cores (load {d.get('load', '?')}): the times show each layout's overhead, not a "
+            "speed-up. `xla`: `gpd_jax._xla_partition.partition` (every particle-axis array in blocks of N'/P, "
+            "GSPMD's collectives); `blocks`: `gpd.distributed.shard` (sorted particle blocks with halos, the "
+            "solvers' vectors replicated); `none`: the scene on one device. Bytes per particle per device: the scene's arrays on device 0 "
+            "(`addressable_shards`) and the compiled static solve's and Verlet run's arguments, temporaries and "
+            "outputs per device (`memory_analysis()`), over N/P. Collectives: all-gather / all-reduce / "
+            "collective-permute instructions in the compiled program.\n\n"
+            + table(["layout", "P", "rows", "scene B", "static solve B", "Verlet B", "force", "Verlet step",
+                     "step, CPU", "force: AG / AR / CP", "static: AG / AR / CP", "Verlet: AG / AR / CP",
+                     "force against one device"], rows))
+
+
 KNOWN = {  # file name -> (title, command, formatter)
     "convergence.json": ("Convergence against FEM", "python benchmarks/convergence.py", convergence),
     "time_vs_error_quick.json": ("Time against error, against scikit-fem (quick run)",
@@ -476,12 +498,14 @@ KNOWN = {  # file name -> (title, command, formatter)
     "fracture.json": ("Dynamic crack branching in glass (Ha & Bobaru 2010)", "python benchmarks/fracture.py", fracture),
     "sharding.json": ("Several devices: halos, time per step, memory, and a projection to 10⁸ particles on 8 GPUs",
                       "python benchmarks/sharding.py", sharding),
+    "sharding_xla.json": ("The gather path on several devices: XLA's automatic partitioning against the particle blocks",
+                          "python benchmarks/sharding_xla.py --repeat 7 --steps 500", sharding_xla),
 }
 
 ORDER = ["convergence.json", "time_vs_error_quick.json", "time_vs_error.json", "preconditioners.json", "preconditioners_3d.json", "preconditioners_plate_3d.json",
          "relaxation_vs_static.json", "gradient_check.json", "calibration", "compile_time.json", "call_overhead.json", "throughput.json",
          "throughput_2d_lowload.json", "throughput_3d.json", "bond_sums.json", "scaling.json", "damage_step.json", "griffith.json", "statmech.json", "fracture.json",
-         "sharding.json"]
+         "sharding.json", "sharding_xla.json"]
 
 
 def command_for(path: Path) -> str:

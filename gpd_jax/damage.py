@@ -155,12 +155,13 @@ def update_history(history, u, bonds: Bonds):
 
 
 def particle_damage(survival, scene) -> Float[Array, " N"]:
-    """φ_i = 1 − Σ_j μ_ij ω_ij V_j / Σ_j ω_ij V_j [-] (0 intact, 1 every bond broken)."""
+    """φ_i = 1 − Σ_j μ_ij ω_ij V_j / Σ_j ω_ij V_j [-] (0 intact, 1 every bond broken; 0 on a
+    particle without bonds, e.g. the padding of a partitioned scene)."""
     bonds = scene.bonds
     w = scene.influence() * bonds.neighbour(scene.volume)
     total = bonds.sum(w)
     kept = bonds.sum(w * survival)
-    return 1.0 - kept / jnp.where(total > 0, total, 1.0)
+    return jnp.where(total > 0, 1.0 - kept / jnp.where(total > 0, total, 1.0), 0.0)
 
 
 def _bulk_mask(scene):

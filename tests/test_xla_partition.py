@@ -75,8 +75,9 @@ v_ref, phi_ref = verlet(crack)
 out["damaged"] = int(jnp.sum(phi_ref > 0.05))
 for p in (1, 2, 4):
     mesh = Mesh(np.array(jax.devices()[:p]), ("x",))
-    # N = 148 plate particles: a multiple of 3 p pads them with ghosts on every mesh
-    scene, cracked = partition(plate, mesh, multiple=3 * p), partition(crack, mesh)
+    # N = 148 plate and 216 cracked-plate particles: multiples of 3 p and 5 p pad both with
+    # ghosts on every mesh
+    scene, cracked = partition(plate, mesh, multiple=3 * p), partition(crack, mesh, multiple=5 * p)
     u, g = static(scene)
     r, it = relax(scene)
     v, phi = verlet(cracked)
@@ -131,7 +132,7 @@ def test_partitioned_arrays_are_held_in_blocks_of_the_particle_axis(solved):
         p = int(p)
         n_padded = row["n_padded"]
         assert n_padded % (3 * p) == 0 and n < n_padded < n + 3 * p
-        assert row["n_crack"] % p == 0 and solved["n"][1] <= row["n_crack"] < solved["n"][1] + p
+        assert row["n_crack"] % (5 * p) == 0 and solved["n"][1] < row["n_crack"] < solved["n"][1] + 5 * p
         assert row["v"] == [[row["n_crack"] // p, 2]] * p  # Verlet's displacements
         assert row["index"] == [[n_padded // p, solved["capacity"]]] * p
 
