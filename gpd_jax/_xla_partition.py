@@ -17,7 +17,8 @@ take no part in the problem: they have no bonds (every slot holds the sentinel N
 a positive volume (the scene's median volume), positions outside the body, and every component
 fixed at u = 0 with no load; every solver leaves them at u = 0, and the first N rows of every
 result are the scene's. The scene's sets, Dirichlet conditions and mirrored-clamp ghosts keep
-their particle indices (all < N).
+their particle indices (all < N). Only bond-based scenes are padded: the state-based and
+correspondence models' shape tensors are singular on a particle without bonds.
 """
 
 from __future__ import annotations
@@ -31,6 +32,7 @@ from jax.sharding import PartitionSpec as P
 
 from ._checks import is_concrete, positive_int
 from .geometry import Particles
+from .materials import BondBased
 from .neighbours import NeighbourList
 from .scene import Scene
 
@@ -80,7 +82,9 @@ def partition(scene: Scene, mesh: Mesh, axis: str | None = None, *, multiple: in
         they have no bonds).
 
     Raises ValueError when the bonds are not a neighbour list, the scene is traced, ``axis``
-    is not an axis of ``mesh``, or ``multiple`` is not a multiple of the device count.
+    is not an axis of ``mesh``, ``multiple`` is not a multiple of the device count, or the
+    particle count needs padding and the material is not bond-based (the padding particles have
+    no bonds, which the state-based and correspondence models' shape tensors cannot take).
     """
     if not isinstance(scene, Scene):
         raise TypeError(f"scene must be a gpd_jax.Scene; got {type(scene).__name__}")
@@ -105,6 +109,12 @@ def partition(scene: Scene, mesh: Mesh, axis: str | None = None, *, multiple: in
     n, d = scene.particles.x.shape
     n_new = -(-n // multiple) * multiple
     extra = n_new - n
+    if extra and not isinstance(scene.material, BondBased):
+        raise ValueError(
+            f"scene.material must be BondBased to pad the particle axis (N = {n} is not a multiple of {multiple}): the "
+            f"padding particles have no bonds, where the {type(scene.material).__name__} model's shape tensors are "
+            "singular; use a scene whose particle count is a multiple of the device count, or distributed.shard"
+        )
     blocks = NamedSharding(mesh, P(axis))
     placed = []
 

@@ -215,3 +215,9 @@ def test_partition_rejects_what_it_cannot_partition():
         partition(_scene(), mesh, multiple=0)
     with pytest.raises(TypeError, match="scene must be a gpd_jax.Scene; got str"):
         partition("plate", mesh)
+    scene = _scene()
+    lps = gpd.Scene(scene.particles, scene.bonds, gpd.StateBased(E=2e11, nu=0.3), 2e-3)
+    with pytest.raises(ValueError, match=r"scene.material must be BondBased to pad the particle axis \(N = 20 is not a "
+                       r"multiple of 8\)"):
+        partition(lps, mesh, multiple=8)
+    assert partition(lps, mesh, multiple=4).particles.n == 20  # no padding: any material
