@@ -67,7 +67,7 @@ from jax.sharding import Mesh, NamedSharding
 from jax.sharding import PartitionSpec as P
 from jaxtyping import Array, Float, Int
 
-from . import materials
+from . import _xla_partition, materials
 from ._checks import is_concrete
 from ._fused_sum import fused_sum, slot_sum
 from .neighbours import NeighbourList
@@ -697,7 +697,7 @@ def _shard_neighbours(bonds: NeighbourList, x: np.ndarray, mesh: Mesh, axis: str
     )
 
 
-def shard(scene: Scene, mesh: Mesh, *, axis: str | None = None) -> Scene:
+def shard(scene: Scene, mesh: Mesh, *, axis: str | None = None, partition: str = "halo") -> Scene:
     """The scene with its bond sums sharded over ``mesh``: what :func:`gpd_jax.solve` (every
     method), :func:`gpd_jax.internal_force` and their derivatives take unchanged, with the results
     of the unsharded scene to rounding.
@@ -707,7 +707,15 @@ def shard(scene: Scene, mesh: Mesh, *, axis: str | None = None) -> Scene:
     correspondence) run slab by slab with a halo exchange. A neighbour list's become a
     :class:`ShardedNeighbours`: the particles sorted along their first coordinate and cut into
     one block per device, whose force sums run block by block with a halo exchange. The scene's
-    other arrays are placed on the mesh, replicated (:class:`jax.sharding.NamedSharding`).
+    other arrays are placed on the mesh, replicated (:class:`jax.sharding.NamedSharding`), so the
+    solvers' vectors and the bond data are on every device.
+
+    With ``partition="xla"`` the scene's particle axis itself is sharded instead and XLA's
+    automatic partitioning decides the communication (``gpd_jax._xla_partition.partition``):
+    the solvers' vectors and the bond data are split over the devices (memory per device falls
+    as 1/P, the Krylov dot products become all-reduces), the particle axis is padded with fixed
+    particles without bonds to a multiple of the device count, and the first N rows of every
+    result are the scene's.
 
     Args:
         scene: a scene on the grid stencil (``bonds="stencil"``, or "auto" on a grid) or on a
@@ -716,6 +724,8 @@ def shard(scene: Scene, mesh: Mesh, *, axis: str | None = None) -> Scene:
             afterwards, e.g. ``eqx.tree_at`` on ``material.E`` under :func:`jax.grad`).
         mesh: the devices, e.g. ``Mesh(jax.devices(), ("x",))``.
         axis: the mesh axis to lay the slabs or blocks along (default the mesh's only axis).
+        partition: "halo" (slabs or blocks with a halo exchange, the scene's N rows) or "xla"
+            (the particle axis sharded, padded to a multiple of the device count).
 
     Raises TypeError when ``scene`` is not a Scene or ``mesh`` not a Mesh; ValueError when the
     bonds are neither a grid stencil nor a neighbour list, ``axis`` is not an axis of ``mesh``,
@@ -730,6 +740,10 @@ def shard(scene: Scene, mesh: Mesh, *, axis: str | None = None) -> Scene:
                          f"shard; got {type(bonds).__name__}: build the scene with bonds='stencil' or bonds='gather'")
     if not isinstance(mesh, Mesh):
         raise TypeError(f"mesh must be a jax.sharding.Mesh; got {type(mesh).__name__}")
+    if partition not in ("halo", "xla"):
+        raise ValueError(f"partition must be 'halo' or 'xla'; got {partition!r}")
+    if partition == "xla":
+        return _xla_partition.partition(scene, mesh, axis)
     if isinstance(bonds, NeighbourList):
         if isinstance(bonds, ShardedNeighbours):
             bonds = bonds.neighbours

@@ -259,3 +259,15 @@ def test_shard_takes_a_gather_scene_and_rejects_bad_arguments():
         gpd.distributed.shard(scene, mesh, axis="y")
     with pytest.raises(TypeError, match="mesh must be a jax.sharding.Mesh; got int"):
         gpd.distributed.shard(scene, 4)
+
+
+def test_shard_with_xla_partition_pads_and_shards_the_particle_axis():
+    scene = _cloud_scene()
+    mesh = Mesh(np.array(jax.devices()[:1]), ("x",))
+    sharded = gpd.distributed.shard(scene, mesh, partition="xla")
+    assert isinstance(sharded.bonds, gpd.neighbours.NeighbourList)
+    assert not isinstance(sharded.bonds, gpd.distributed.ShardedNeighbours)
+    assert sharded.particles.n == scene.particles.n  # one device: nothing to pad
+    assert sharded.particles.x.sharding.spec == jax.sharding.PartitionSpec("x")
+    with pytest.raises(ValueError, match="partition must be 'halo' or 'xla'; got 'gspmd'"):
+        gpd.distributed.shard(scene, mesh, partition="gspmd")
