@@ -100,8 +100,10 @@ def _free_port() -> int:
 
 
 def _env(devices: int) -> dict:
-    return {**os.environ, "XLA_FLAGS": f"--xla_force_host_platform_device_count={devices}", "JAX_PLATFORMS": "cpu",
-            "GPD_JAX_COMPILATION_CACHE": "0"}
+    """The subprocesses' environment: ``devices`` forced CPU devices, and XLA's backend
+    optimisation level 0 (no LLVM optimisation passes; compilation dominates their time)."""
+    flags = f"--xla_force_host_platform_device_count={devices} --xla_backend_optimization_level=0"
+    return {**os.environ, "XLA_FLAGS": flags, "JAX_PLATFORMS": "cpu", "GPD_JAX_COMPILATION_CACHE": "0"}
 
 
 @pytest.fixture(scope="module")
