@@ -135,10 +135,16 @@ class GridStencil(Bonds):
         return int(np.shape(self.mask)[1])
 
     def grid_nodes(self):
-        """Flat (C-order) index of every particle's node in the unpadded grid of ``shape``, (N,)."""
+        """Flat (C-order) index of every particle's node in the unpadded grid of ``shape``, (N,);
+        prod(shape), one past the last, for a particle on a node outside the grid (the padding
+        particles of :func:`gpd_jax._xla_partition.partition`), which a scatter then drops."""
         padded = tuple(n + 2 * self.reach for n in self.shape)
-        coords = jnp.unravel_index(self._base + self.cell, padded)
-        return jnp.ravel_multi_index(tuple(c - self.reach for c in coords), self.shape, mode="clip")
+        coords = [c - self.reach for c in jnp.unravel_index(self._base + self.cell, padded)]
+        inside = self._base + self.cell < int(np.prod(padded))
+        for c, n in zip(coords, self.shape):
+            inside = inside & (c >= 0) & (c < n)
+        flat = jnp.ravel_multi_index(tuple(coords), self.shape, mode="clip")
+        return jnp.where(inside, flat, int(np.prod(self.shape)))
 
     def _padded(self, f):
         """Point function (N, ...) on the flat padded grid (G_p, ...); 0 on unoccupied nodes."""

@@ -178,8 +178,8 @@ class GridVCycle(eqx.Module):
         self.shape, self.d = bonds.shape, d
         self.node = bonds.grid_nodes()  # (N,) flat node of every particle in the unpadded grid
         size = int(np.prod(self.shape))
-        fill = jnp.zeros(size, jnp.float32).at[self.node].set(1.0).reshape(self.shape)
-        free = jnp.zeros((d, size), bool).at[:, self.node].set(~fixed.T).reshape((d,) + self.shape)
+        fill = jnp.zeros(size, jnp.float32).at[self.node].set(1.0, mode="drop").reshape(self.shape)
+        free = jnp.zeros((d, size), bool).at[:, self.node].set(~fixed.T, mode="drop").reshape((d,) + self.shape)
         levels, spacings = [(fill, free)], [(1.0,) * d]
         while d * levels[-1][0].size > COARSEST:
             *level, h = _coarsen(*levels[-1], spacings[-1])
@@ -192,7 +192,7 @@ class GridVCycle(eqx.Module):
 
     def diagonal(self):
         """diag L on the particles (N, d): to scale M against the operator it preconditions."""
-        return self.diagonals[0].reshape(self.d, -1)[:, self.node].T
+        return self.diagonals[0].reshape(self.d, -1).at[:, self.node].get(mode="fill", fill_value=1.0).T
 
     def __call__(self, r):
         # in float32 whatever r's dtype: a preconditioner only approximates the inverse, and the
@@ -200,8 +200,8 @@ class GridVCycle(eqx.Module):
         # counts, and each V-cycle moves half the bytes)
         size = int(np.prod(self.shape))
         r32 = r.astype(jnp.float32).T
-        grid = jnp.zeros((self.d, size), jnp.float32).at[:, self.node].set(r32).reshape((self.d,) + self.shape)
-        return self._cycle(grid, 0).reshape(self.d, -1)[:, self.node].T.astype(r.dtype)
+        grid = jnp.zeros((self.d, size), jnp.float32).at[:, self.node].set(r32, mode="drop").reshape((self.d,) + self.shape)
+        return self._cycle(grid, 0).reshape(self.d, -1).at[:, self.node].get(mode="fill", fill_value=0.0).T.astype(r.dtype)
 
     def _smooth(self, x, r, level):
         fill, free = self.levels[level]
