@@ -451,22 +451,32 @@ def sharding_xla(d):
     def coll(c):
         return f"{c['all-gather']} / {c['all-reduce']} / {c['collective-permute']}"
 
-    rows = [[r["layout"], r["shards"], f"{r['rows']:,}", f"{r['scene_bytes_per_particle']:.0f}",
-             f"{r['static_memory_per_particle']:.0f}", f"{r['verlet_memory_per_particle']:.0f}", ms(r["force_s"]),
-             ms(r["step_s"]), ms(r["cpu_step_s"]), coll(r["force_collectives"]), coll(r["static_collectives"]),
-             coll(r["verlet_collectives"]), f"{r['rel_diff']:.1e}"] for r in d["rows"]]
-    return (f"The plate with a hole on the gather path (Δx = {1e3 * d['dx']:g} mm, N = {d['particles']:,}, "
-            f"{d['bonds']:,} bonds, K = {d['capacity']}) on {d['devices']} forced CPU devices sharing the host's "
+    def static(r, f):  # a static solve that did not compile: its error, below the table
+        return f(r) if "static_error" not in r else "failed"
+
+    rows = [[r.get("path", "gather"), r["layout"], r["shards"], f"{r['rows']:,}", f"{r['scene_bytes_per_particle']:.0f}",
+             static(r, lambda r: f"{r['static_memory_per_particle']:.0f}"), f"{r['verlet_memory_per_particle']:.0f}",
+             ms(r["force_s"]), ms(r["step_s"]), ms(r["cpu_step_s"]), coll(r["force_collectives"]),
+             static(r, lambda r: coll(r["static_collectives"])), coll(r["verlet_collectives"]), f"{r['rel_diff']:.1e}"]
+            for r in d["rows"]]
+    errors = "".join(f"\n\nThe static solve of `{r.get('path', 'gather')}` `{r['layout']}` at P = {r['shards']} did not "
+                     f"compile: `{r['static_error'].splitlines()[0][:200]}`." for r in d["rows"] if "static_error" in r)
+    sizes = d.get("sizes") or {"gather": {k: d[k] for k in ("particles", "bonds", "capacity")}}
+    paths = "; ".join(f"{path}: {s['bonds']:,} bonds, K = {s['capacity']}"
+                      + (f", G = {s['nodes']:,} nodes" if "nodes" in s else "") for path, s in sizes.items())
+    return (f"The plate with a hole on both bond paths (Δx = {1e3 * d['dx']:g} mm, N = {d['particles']:,}; {paths}) "
+            f"on {d['devices']} forced CPU devices sharing the host's "
             f"{d.get('cpus', '?')} cores (load {d.get('load', '?')}): the times show each layout's overhead, not a "
-            "speed-up. `xla`: `gpd_jax._xla_partition.partition` (every particle-axis array in blocks of N'/P, "
-            "GSPMD's collectives); `blocks`: `gpd.distributed.shard` (sorted particle blocks with halos, the "
-            "solvers' vectors replicated); `none`: the scene on one device. Bytes per particle per device: the scene's arrays on device 0 "
+            "speed-up. `xla`: `gpd_jax._xla_partition.partition` (every particle-axis array in blocks of N'/P, on the "
+            "stencil the (K, G') bond arrays in blocks of G'/P nodes; GSPMD's collectives); `blocks`: "
+            "`gpd.distributed.shard` (gather: sorted particle blocks with halos; stencil: grid slabs with halo planes; "
+            "the solvers' vectors and the bond data replicated); `none`: the scene on one device. Bytes per particle per device: the scene's arrays on device 0 "
             "(`addressable_shards`) and the compiled static solve's and Verlet run's arguments, temporaries and "
             "outputs per device (`memory_analysis()`), over N/P. Collectives: all-gather / all-reduce / "
             "collective-permute instructions in the compiled program.\n\n"
-            + table(["layout", "P", "rows", "scene B", "static solve B", "Verlet B", "force", "Verlet step",
+            + table(["path", "layout", "P", "rows", "scene B", "static solve B", "Verlet B", "force", "Verlet step",
                      "step, CPU", "force: AG / AR / CP", "static: AG / AR / CP", "Verlet: AG / AR / CP",
-                     "force against one device"], rows))
+                     "force against one device"], rows) + errors)
 
 
 KNOWN = {  # file name -> (title, command, formatter)
@@ -498,7 +508,7 @@ KNOWN = {  # file name -> (title, command, formatter)
     "fracture.json": ("Dynamic crack branching in glass (Ha & Bobaru 2010)", "python benchmarks/fracture.py", fracture),
     "sharding.json": ("Several devices: halos, time per step, memory, and a projection to 10⁸ particles on 8 GPUs",
                       "python benchmarks/sharding.py", sharding),
-    "sharding_xla.json": ("The gather path on several devices: XLA's automatic partitioning against the particle blocks",
+    "sharding_xla.json": ("Both bond paths on several devices: XLA's automatic partitioning against shard()'s blocks and slabs",
                           "python benchmarks/sharding_xla.py --repeat 7 --steps 500", sharding_xla),
 }
 
