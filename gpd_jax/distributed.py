@@ -376,6 +376,12 @@ class ShardedStencil(GridStencil):
         return int(self.mesh.shape[self.axis])
 
     @property
+    def unrolls(self) -> bool:
+        """False: the static solve linearises the sharded force (``jax.linearize``) rather than
+        applying it as its own operator, whose transpose under shard_map JAX cannot form."""
+        return False
+
+    @property
     def stencil(self) -> GridStencil:
         """The unsharded stencil: the same bonds on one device."""
         return GridStencil(**{f.name: getattr(self, f.name) for f in dataclasses.fields(GridStencil)})

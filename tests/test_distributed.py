@@ -323,3 +323,14 @@ def test_shard_rejects_what_it_cannot_shard():
         gpd.distributed.shard(_small_scene(), 4)
     with pytest.raises(ValueError, match=r"axis must be one of the mesh's axes \('x',\); got 'y'"):
         gpd.distributed.shard(_small_scene(), mesh, axis="y")
+
+
+def test_the_static_solve_of_a_sharded_unrolling_stencil_traces():
+    # a stencil whose own static solve applies the unrolled force as its operator (at least
+    # STATIC_MIN_NODES nodes): the sharded scene linearises its force instead, which shard_map
+    # can transpose; equality with one device is checked on 1, 2 and 4 devices by the solves above
+    plate = gpd.scenes.plate_with_hole(dx=5e-4, bonds="stencil")
+    assert plate.bonds.unrolls
+    sharded = gpd.distributed.shard(plate, Mesh(np.array(jax.devices()[:1]), ("x",)))
+    u = jax.eval_shape(lambda: gpd.solve(sharded, "static", rtol=1e-10).u)
+    assert u.shape == plate.particles.x.shape
