@@ -87,3 +87,15 @@ def shape(name: str, value, expected: tuple) -> None:
     got = np.shape(value)
     if got != tuple(expected):
         raise ValueError(f"{name} must have shape {tuple(expected)}; got {got}")
+
+
+def mesh_axis(mesh, axis: str | None) -> str:
+    """The axis of a :class:`jax.sharding.Mesh` named ``axis``, or (None) its only axis."""
+    names = tuple(mesh.axis_names)
+    if axis is None:
+        if len(names) != 1:
+            raise ValueError(f"axis must name one of the mesh's axes {names} when the mesh has more than one; got None")
+        axis = names[0]
+    if axis not in names:
+        raise ValueError(f"axis must be one of the mesh's axes {names}; got {axis!r}")
+    return axis

@@ -42,23 +42,12 @@ import numpy as np
 from jax.sharding import Mesh, NamedSharding
 from jax.sharding import PartitionSpec as P
 
-from ._checks import is_concrete, positive_int
+from ._checks import is_concrete, mesh_axis, positive_int
 from .geometry import Particles
 from .materials import BondBased
 from .neighbours import NeighbourList
 from .scene import Scene
 from .stencil import GridStencil
-
-
-def _mesh_axis(mesh: Mesh, axis: str | None) -> str:
-    names = tuple(mesh.axis_names)
-    if axis is None:
-        if len(names) != 1:
-            raise ValueError(f"axis must name one of the mesh's axes {names} when the mesh has more than one; got None")
-        return names[0]
-    if axis not in names:
-        raise ValueError(f"axis must be one of the mesh's axes {names}; got {axis!r}")
-    return axis
 
 
 def _padded(a, n_pad: int, fill):
@@ -155,7 +144,7 @@ def partition(scene: Scene, mesh: Mesh, axis: str | None = None, *, multiple: in
                          f"partition; got {type(bonds).__name__}")
     if not isinstance(mesh, Mesh):
         raise TypeError(f"mesh must be a jax.sharding.Mesh; got {type(mesh).__name__}")
-    axis = _mesh_axis(mesh, axis)
+    axis = mesh_axis(mesh, axis)
     devices = int(mesh.shape[axis])
     positive_int("multiple", multiple, allow_none=True)
     multiple = devices if multiple is None else int(multiple)

@@ -68,7 +68,7 @@ from jax.sharding import PartitionSpec as P
 from jaxtyping import Array, Float, Int
 
 from . import _xla_partition, materials
-from ._checks import is_concrete
+from ._checks import is_concrete, mesh_axis
 from ._fused_sum import fused_sum, slot_sum
 from .neighbours import NeighbourList
 from .scene import Scene
@@ -311,13 +311,7 @@ def _layout(bonds: GridStencil, mesh: Mesh, axis: str | None, caller: str, hint:
     N on unoccupied ones); ``node``: every particle's flat grid node (N,)."""
     if not is_concrete(bonds.cell, bonds.mask):
         raise ValueError(f"scene.bonds must be concrete for {caller} (it lays the grid out on the host): {hint}")
-    names = tuple(mesh.axis_names)
-    if axis is None:
-        if len(names) != 1:
-            raise ValueError(f"axis must name one of the mesh's axes {names} when the mesh has more than one; got None")
-        axis = names[0]
-    if axis not in names:
-        raise ValueError(f"axis must be one of the mesh's axes {names}; got {axis!r}")
+    axis = mesh_axis(mesh, axis)
     p = int(mesh.shape[axis])
     shape, r = tuple(bonds.shape), bonds.reach
     slab = -(-shape[0] // p)
@@ -482,17 +476,6 @@ class _Blocks(NamedTuple):
     down: np.ndarray  # (P H,) the rows of each block that block p − 1 needs; B pads
     size: int  # B
     halo: int  # H
-
-
-def _mesh_axis(mesh: Mesh, axis: str | None) -> str:
-    names = tuple(mesh.axis_names)
-    if axis is None:
-        if len(names) != 1:
-            raise ValueError(f"axis must name one of the mesh's axes {names} when the mesh has more than one; got None")
-        axis = names[0]
-    if axis not in names:
-        raise ValueError(f"axis must be one of the mesh's axes {names}; got {axis!r}")
-    return axis
 
 
 def _blocks(index: np.ndarray, x0: np.ndarray, p: int) -> _Blocks | None:
@@ -680,7 +663,7 @@ def _shard_neighbours(bonds: NeighbourList, x: np.ndarray, mesh: Mesh, axis: str
     if not is_concrete(bonds.index, bonds.mask):
         raise ValueError("scene.bonds must be concrete for shard (it cuts the particles into blocks on the host): shard "
                          "the scene outside jit and swap traced parameters in afterwards")
-    axis = _mesh_axis(mesh, axis)
+    axis = mesh_axis(mesh, axis)
     p = int(mesh.shape[axis])
     index, x0 = np.asarray(bonds.index), np.asarray(x)[:, 0]
     lay = _blocks(index, x0, p)
