@@ -191,9 +191,10 @@ def patch_trace(patch, axis: int, level: float) -> np.ndarray | None:
 
 def section_layer(x, axis: int | None = None, plane: float | None = None, *,
                   name: str = "section_layer") -> tuple[np.ndarray, int, float]:
-    """The layer of particles of a 3-D cloud ``x`` (N, 3) [m] nearest the plane x[axis] =
-    ``plane`` [m], the section in which :func:`crack_tips` finds the tips of 3-D particles:
-    (the indices of the layer's particles, the axis, the layer's coordinate x[axis] [m]).
+    """The layer of particles of a 3-D cloud ``x`` (N, 3) [m] nearest the plane
+    ``x[axis] = plane`` [m], the section in which :func:`crack_tips` finds the tips of 3-D
+    particles: (the indices of the layer's particles, the axis, the layer's coordinate along
+    ``axis`` [m]).
     ``axis`` defaults to the axis of least extent (a plate's thickness), ``plane`` to the middle
     of the body along it; of two layers equally near, the lower. ``name``: the function named in
     the error messages. Raises ValueError when ``axis`` is not 0, 1 or 2 or ``plane`` lies
