@@ -148,18 +148,6 @@ def _box(grid, dx=1.0):
     return gpd.Scene(p, gpd.stencil.build_bonds(p, RADIUS * dx, path="stencil"), material, M * dx)
 
 
-def _shard_bytes(tree) -> int:
-    """Bytes on device 0 of the arrays of ``tree``: each array's shard there (or all of it)."""
-    import jax
-
-    total = 0
-    for leaf in jax.tree.leaves(tree):
-        if isinstance(leaf, jax.Array):
-            shards = [s for s in leaf.addressable_shards if s.device == jax.devices()[0]]
-            total += shards[0].data.nbytes if shards else 0
-    return total
-
-
 def worker(args) -> dict:
     import equinox as eqx
     import jax
@@ -172,7 +160,7 @@ def worker(args) -> dict:
     import gpd_jax as gpd
 
     sys.path.insert(0, str(Path(__file__).parent))
-    from _timing import timed
+    from _timing import shard_bytes, timed
 
     if args.verlet_only:
         return _verlet(args)
@@ -207,9 +195,9 @@ def worker(args) -> dict:
                     row["single_device_force_s"], row["rel_diff"] = t_single, err
                     sharded = gpd.distributed.shard(scene, mesh)
                     memory.append({"dim": dim, "grid": list(grid), "particles": n, "shards": p,
-                                   "sharded_force_bytes_per_particle": _shard_bytes(sf) / (n / p),
-                                   "shard_scene_bytes_per_particle": _shard_bytes(sharded) / (n / p),
-                                   "scene_bytes_per_particle": _shard_bytes(scene) / n})
+                                   "sharded_force_bytes_per_particle": shard_bytes(sf) / (n / p),
+                                   "shard_scene_bytes_per_particle": shard_bytes(sharded) / (n / p),
+                                   "scene_bytes_per_particle": shard_bytes(scene) / n})
                 rows.append(row)
                 print(f"{dim}-D {grid} P={p}: permute {row['grid_layout']['collective_permute_bytes']} B "
                       f"(analytic {row['analytic']['total']}), all-reduce {row['particle_layout']['all_reduce_bytes']} B",

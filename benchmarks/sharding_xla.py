@@ -51,18 +51,6 @@ def collectives(hlo: str) -> dict:
     return {k: len(re.findall(rf"= [^=]*\b{k}(?:-start)?\(", hlo)) for k in COLLECTIVES}
 
 
-def shard_bytes(tree) -> int:
-    """Bytes on device 0 of the arrays of ``tree``: each array's shard there (or all of it)."""
-    import jax
-
-    total = 0
-    for leaf in jax.tree.leaves(tree):
-        if isinstance(leaf, jax.Array):
-            mine = [s for s in leaf.addressable_shards if s.device == jax.devices()[0]]
-            total += mine[0].data.nbytes if mine else 0
-    return total
-
-
 def memory(compiled) -> dict:
     m = compiled.memory_analysis()
     return {"argument": int(m.argument_size_in_bytes), "temp": int(m.temp_size_in_bytes),
@@ -93,7 +81,7 @@ def path_rows(args, path: str, sizes: dict) -> list:
     from gpd_jax._xla_partition import partition
 
     sys.path.insert(0, str(Path(__file__).parent))
-    from _timing import timed
+    from _timing import shard_bytes, timed
 
     plate = gpd.scenes.plate_with_hole(dx=args.dx, bonds=path)
     n, d = plate.particles.x.shape
