@@ -8,10 +8,6 @@ number of steps and a Verlet run with damage on 1, 2 and 4 devices, the LPS forc
 compiled force's collectives, and the same force with its halos left empty (which must differ).
 """
 
-import json
-import os
-import subprocess
-import sys
 
 import equinox as eqx
 import jax
@@ -20,6 +16,7 @@ import numpy as np
 import pytest
 from jax.sharding import Mesh
 
+import _forced_devices as forced
 import gpd_jax as gpd
 from gpd_jax.distributed import _blocks
 
@@ -40,24 +37,7 @@ def rel(a, b):
 def mesh(p):
     return Mesh(np.array(jax.devices()[:p]), ("x",))
 
-def static(scene):
-    # the static solve and d(Σu)/dE through it (implicit function theorem), one compile for both
-    def total(E):
-        u = gpd.solve(eqx.tree_at(lambda s: s.material.E, scene, E), "static", rtol=1e-12).u
-        return jnp.sum(u), u
-    (_, u), g = jax.value_and_grad(total, has_aux=True)(scene.material.E)
-    return u, float(g)
-
-def relax(scene):
-    # a fixed number of relaxation steps (rtol out of reach), so every run takes the same steps
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", RuntimeWarning)
-        sol = gpd.solve(scene, "relaxation", rtol=1e-15, max_steps=200, chunk=100)
-    return sol.u, int(sol.iterations)
-
-def verlet(scene):
-    sol = gpd.solve(scene, "verlet", steps=30, progress=False)
-    return sol.u, sol.damage
+RELAX_STEPS, RELAX_CHUNK, VERLET_STEPS = 200, 100, 30
 
 out = {"devices": jax.device_count()}
 # the plate with a hole on the neighbour list: 148 particles (mirror ghosts included), δ = 3 mm
@@ -124,17 +104,9 @@ print(json.dumps(out))
 """
 
 
-def _run(script: str) -> dict:
-    env = {**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=4", "JAX_ENABLE_X64": "1",
-           "JAX_PLATFORMS": "cpu", "GPD_JAX_COMPILATION_CACHE": "0"}
-    done = subprocess.run([sys.executable, "-c", script], env=env, capture_output=True, text=True, timeout=1200)
-    assert done.returncode == 0, done.stderr[-4000:]
-    return json.loads(done.stdout.strip().splitlines()[-1])
-
-
 @pytest.fixture(scope="module")
 def solved():
-    return _run(SOLVES)
+    return forced.run(forced.SOLVES + SOLVES)
 
 
 @pytest.mark.slow

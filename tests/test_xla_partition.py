@@ -8,11 +8,7 @@ subprocess started with ``XLA_FLAGS=--xla_force_host_platform_device_count=4``; 
 JSON line that the tests read.
 """
 
-import json
-import os
 import re
-import subprocess
-import sys
 
 import equinox as eqx
 import jax
@@ -21,6 +17,7 @@ import numpy as np
 import pytest
 from jax.sharding import Mesh
 
+import _forced_devices as forced
 import gpd_jax as gpd
 from gpd_jax._xla_partition import partition
 from gpd_jax.solvers.multigrid import GridVCycle
@@ -43,24 +40,7 @@ def rel(a, b):
 def ghosts(a, n):
     return float(jnp.max(jnp.abs(a[n:]))) if a.shape[0] > n else 0.0
 
-def static(scene):
-    # the static solve and d(Σu)/dE through it (implicit function theorem, custom_linear_solve)
-    def total(E):
-        u = gpd.solve(eqx.tree_at(lambda s: s.material.E, scene, E), "static", rtol=1e-12).u
-        return jnp.sum(u), u
-    (_, u), g = jax.value_and_grad(total, has_aux=True)(scene.material.E)
-    return u, float(g)
-
-def relax(scene):
-    # a fixed number of relaxation steps (rtol out of reach), so both runs take the same iterations
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", RuntimeWarning)
-        sol = gpd.solve(scene, "relaxation", rtol=1e-15, max_steps=400, chunk=200)
-    return sol.u, int(sol.iterations)
-
-def verlet(scene):
-    sol = gpd.solve(scene, "verlet", steps=40)
-    return sol.u, sol.damage
+RELAX_STEPS, RELAX_CHUNK, VERLET_STEPS = 400, 200, 40
 
 out = {"devices": jax.device_count()}
 for path in ("gather", "stencil"):
@@ -104,17 +84,9 @@ print(json.dumps(out))
 """
 
 
-def _run(script: str) -> dict:
-    env = {**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=4", "JAX_ENABLE_X64": "1",
-           "JAX_PLATFORMS": "cpu", "GPD_JAX_COMPILATION_CACHE": "0"}
-    done = subprocess.run([sys.executable, "-c", script], env=env, capture_output=True, text=True, timeout=1200)
-    assert done.returncode == 0, done.stderr[-4000:]
-    return json.loads(done.stdout.strip().splitlines()[-1])
-
-
 @pytest.fixture(scope="module")
 def solved():
-    return _run(SOLVES)
+    return forced.run(forced.SOLVES + SOLVES)
 
 
 PATHS = ("gather", "stencil")
