@@ -118,7 +118,9 @@ def partition(scene: Scene, mesh: Mesh, axis: str | None = None, *, multiple: in
 
     Args:
         scene: a scene on the gather path (``bonds="gather"``: a
-            :class:`~gpd_jax.neighbours.NeighbourList`), concrete (partition outside jit; the
+            :class:`~gpd_jax.neighbours.NeighbourList`) or on the grid stencil
+            (``bonds="stencil"``: a :class:`~gpd_jax.stencil.GridStencil`, whose (K, G) bond
+            arrays are laid out in blocks of G'/P nodes), concrete (partition outside jit; the
             material and other float leaves may be swapped or traced afterwards, e.g.
             ``eqx.tree_at`` on ``material.E`` under :func:`jax.grad`).
         mesh: the devices, e.g. ``Mesh(jax.devices(), ("x",))``.
@@ -131,10 +133,11 @@ def partition(scene: Scene, mesh: Mesh, axis: str | None = None, *, multiple: in
         the first N of which are the scene's; the ghosts' rows are 0 (damage 0 too, since
         they have no bonds).
 
-    Raises ValueError when the bonds are not a neighbour list, the scene is traced, ``axis``
-    is not an axis of ``mesh``, ``multiple`` is not a multiple of the device count, or the
-    particle count needs padding and the material is not bond-based (the padding particles have
-    no bonds, which the state-based and correspondence models' shape tensors cannot take).
+    Raises ValueError when the bonds are neither a neighbour list nor a grid stencil, the scene
+    is traced, ``axis`` is not an axis of ``mesh``, ``multiple`` is not a multiple of the device
+    count, or the particle count needs padding and the material is not bond-based (the padding
+    particles have no bonds, which the state-based and correspondence models' shape tensors
+    cannot take).
     """
     if not isinstance(scene, Scene):
         raise TypeError(f"scene must be a gpd_jax.Scene; got {type(scene).__name__}")
